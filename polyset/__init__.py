@@ -1,0 +1,40 @@
+"""polyset: polytopes in H- and V-representation that control engineers can trust.
+
+>>> from polyset import Polytope
+>>> P = Polytope.from_box([-1, -1], [1, 1])
+>>> P.contains([0.5, 0.5])
+True
+"""
+
+from . import lp
+from .errors import (
+    EmptySetError,
+    InvalidInputError,
+    NumericalError,
+    PolysetError,
+    SolverError,
+    UnboundedSetError,
+)
+from .operations import (
+    affine_map,
+    cartesian_product,
+    convex_hull,
+    intersection,
+    inverse_affine_map,
+    minkowski_sum,
+    pontryagin_difference,
+    translate,
+)
+from .polytope import Polytope
+from .projection import project
+from .sampling import sample
+from .tolerance import DEFAULT, Tolerance
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DEFAULT", "EmptySetError", "InvalidInputError", "NumericalError", "Polytope",
+    "PolysetError", "SolverError", "Tolerance", "UnboundedSetError", "affine_map",
+    "cartesian_product", "convex_hull", "intersection", "inverse_affine_map", "lp",
+    "minkowski_sum", "pontryagin_difference", "project", "sample", "translate",
+]

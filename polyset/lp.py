@@ -1,0 +1,253 @@
+"""The one LP layer of the suite.
+
+Every linear program of polyset and mpcverify goes through :func:`maximize`::
+
+    maximize   c' x
+    subject to A x <= b,   Ae x = be
+
+Two solvers stand behind it:
+
+* DAQP (dense dual active-set, proximal-point iterations for LPs) is tried first: for the
+  small dense LPs of set computations it answers in tens of microseconds. Its answer is only
+  accepted with a certificate: the primal point is re-verified against every constraint, the
+  dual multipliers are checked for sign and stationarity (``A' y + Ae' z = c``, ``y >= 0``) and
+  the duality gap ``b' y + be' z - c' x`` must vanish to tolerance.
+* HiGHS (through scipy) answers everything DAQP cannot certify. Its "infeasible" and
+  "unbounded" statuses are not trusted as they stand (scipy 1.17 reports some unbounded LPs
+  as infeasible with presolve on): infeasibility is confirmed by a presolve-free feasibility
+  LP, unboundedness by a verified recession direction ``d`` with ``A d <= 0``, ``Ae d = 0``,
+  ``c' d = 1``.
+
+A result that can be neither certified nor confirmed raises :class:`SolverError`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+from scipy.optimize import linprog
+
+from .errors import InvalidInputError, SolverError
+from .tolerance import Tolerance, resolve
+
+OPTIMAL, INFEASIBLE, UNBOUNDED = "optimal", "infeasible", "unbounded"
+
+
+@dataclass(frozen=True)
+class LPResult:
+    """Outcome of :func:`maximize`.
+
+    ``status`` is ``"optimal"``, ``"infeasible"`` or ``"unbounded"``; ``value`` is the optimal
+    value (``-inf`` if infeasible, ``+inf`` if unbounded); ``x`` a verified optimal point
+    (or ``None``); ``solver`` names the solver whose answer was certified.
+    """
+
+    status: str
+    value: float
+    x: np.ndarray | None
+    solver: str
+
+
+class _Stats:
+    """Counts of LPs per solver, for benchmarks and for the appendix of reports."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.daqp = 0
+        self.highs = 0
+
+    @property
+    def total(self) -> int:
+        return self.daqp + self.highs
+
+
+stats = _Stats()
+
+
+def _empty(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros((0, n)), np.zeros(0)
+
+
+def _violation(A, b, Ae, be, x) -> float:
+    """Largest constraint violation of ``x``, on unit-normalized rows."""
+    worst = 0.0
+    if len(b):
+        norms = np.maximum(np.linalg.norm(A, axis=1), 1e-300)
+        worst = max(worst, float(np.max((A @ x - b) / norms)))
+    if len(be):
+        norms = np.maximum(np.linalg.norm(Ae, axis=1), 1e-300)
+        worst = max(worst, float(np.max(np.abs(Ae @ x - be) / norms)))
+    return worst
+
+
+def _scale(b, be) -> float:
+    return max(1.0, float(np.max(np.abs(np.r_[b, be]), initial=0.0)))
+
+
+def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
+    n = len(c)
+    m, me = len(b), len(be)
+    if m + me == 0:
+        return None
+    C = np.vstack([A, Ae]) if me else A
+    upper = np.r_[b, be]
+    lower = np.r_[np.full(m, -1e30), be]
+    sense = np.r_[np.zeros(m, dtype=np.int32), np.full(me, 5, dtype=np.int32)].astype(np.int32)
+    stats.daqp += 1
+    try:
+        x, _, flag, info = daqp.solve(
+            np.zeros((n, n)), -c, np.ascontiguousarray(C), upper, lower, sense,
+            eps_prox=1e-2, primal_tol=tol.lp, iter_limit=5000,
+        )
+    except Exception:  # noqa: BLE001 - DAQP failures fall through to HiGHS
+        return None
+    if flag != 1:
+        return None
+    x = np.asarray(x, dtype=float)
+    lam = np.asarray(info["lam"], dtype=float)
+    y, z = lam[:m], lam[m:]
+    scale = _scale(b, be)
+    eps = tol.bound(scale)
+    if _violation(A, b, Ae, be, x) > eps:
+        return None
+    row_norms = np.linalg.norm(C, axis=1)
+    if np.any(y < -eps * np.maximum(1.0, 1.0 / np.maximum(row_norms[:m], 1e-300))):
+        return None
+    cnorm = max(1.0, float(np.linalg.norm(c)))
+    if np.linalg.norm(C.T @ lam - c) > 1e3 * tol.absolute * cnorm:
+        return None
+    primal = float(c @ x)
+    dual = float(b @ np.maximum(y, 0.0) + be @ z)
+    if abs(dual - primal) > 1e3 * tol.absolute * max(1.0, abs(primal), cnorm * scale):
+        return None
+    return LPResult(OPTIMAL, primal, x, "daqp")
+
+
+def _highs(c, A, b, Ae, be, tol: Tolerance, presolve: bool):
+    stats.highs += 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return linprog(
+            -c,
+            A_ub=A if len(b) else None,
+            b_ub=b if len(b) else None,
+            A_eq=Ae if len(be) else None,
+            b_eq=be if len(be) else None,
+            bounds=[(None, None)] * len(c),
+            method="highs",
+            options={
+                "presolve": presolve,
+                "primal_feasibility_tolerance": max(tol.lp, 1e-10),
+                "dual_feasibility_tolerance": max(tol.lp, 1e-10),
+            },
+        )
+
+
+def _feasible_point(A, b, Ae, be, tol: Tolerance) -> np.ndarray | None:
+    """A verified feasible point, or ``None`` when HiGHS (presolve off) says infeasible."""
+    n = A.shape[1]
+    res = _highs(np.zeros(n), A, b, Ae, be, tol, presolve=False)
+    if res.status == 0:
+        x = np.asarray(res.x)
+        if _violation(A, b, Ae, be, x) <= tol.bound(_scale(b, be)):
+            return x
+        raise SolverError("HiGHS returned a feasible point that violates the constraints",
+                          status=f"violation {_violation(A, b, Ae, be, x):.3e}")
+    if res.status == 2:
+        return None
+    raise SolverError("feasibility LP not solved", status=res.message)
+
+
+def _recession_direction(c, A, Ae, tol: Tolerance) -> np.ndarray | None:
+    """A verified direction with ``A d <= 0``, ``Ae d = 0``, ``c' d = 1``, or ``None``."""
+    n = len(c)
+    Ae2 = np.vstack([Ae, c[None, :]]) if len(Ae) else c[None, :]
+    be2 = np.r_[np.zeros(len(Ae)), 1.0]
+    res = _highs(np.zeros(n), A, np.zeros(len(A)), Ae2, be2, tol, presolve=False)
+    if res.status != 0:
+        return None
+    d = np.asarray(res.x)
+    if _violation(A, np.zeros(len(A)), Ae2, be2, d) <= tol.bound(1.0):
+        return d
+    return None
+
+
+def maximize(
+    c,
+    A=None,
+    b=None,
+    Ae=None,
+    be=None,
+    tol: Tolerance | None = None,
+) -> LPResult:
+    """Solve ``max c'x  s.t.  A x <= b, Ae x = be`` with a certified answer (see module doc)."""
+    tol = resolve(tol)
+    c = np.asarray(c, dtype=float).ravel()
+    n = len(c)
+    A, b = (_empty(n) if A is None else (np.asarray(A, float).reshape(-1, n), np.asarray(b, float).ravel()))
+    Ae, be = (_empty(n) if Ae is None else (np.asarray(Ae, float).reshape(-1, n), np.asarray(be, float).ravel()))
+    if len(A) != len(b) or len(Ae) != len(be):
+        raise InvalidInputError(
+            f"LP rows and offsets disagree: A has {len(A)} rows, b {len(b)}; Ae {len(Ae)}, be {len(be)}"
+        )
+    for name, arr in (("c", c), ("A", A), ("b", b), ("Ae", Ae), ("be", be)):
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInputError(f"LP data {name} contains NaN or Inf")
+
+    fast = _try_daqp(c, A, b, Ae, be, tol)
+    if fast is not None:
+        return fast
+
+    res = _highs(c, A, b, Ae, be, tol, presolve=True)
+    if res.status == 0:
+        x = np.asarray(res.x)
+        if _violation(A, b, Ae, be, x) <= tol.bound(_scale(b, be)):
+            return LPResult(OPTIMAL, float(c @ x), x, "highs")
+    # Anything else is confirmed independently: feasibility first, then boundedness.
+    x0 = _feasible_point(A, b, Ae, be, tol)
+    if x0 is None:
+        return LPResult(INFEASIBLE, -np.inf, None, "highs")
+    if _recession_direction(c, A, Ae, tol) is not None:
+        return LPResult(UNBOUNDED, np.inf, None, "highs")
+    res = _highs(c, A, b, Ae, be, tol, presolve=False)
+    if res.status == 0:
+        x = np.asarray(res.x)
+        if _violation(A, b, Ae, be, x) <= tol.bound(_scale(b, be)):
+            return LPResult(OPTIMAL, float(c @ x), x, "highs")
+    raise SolverError("LP not solved by DAQP nor HiGHS", status=getattr(res, "message", None))
+
+
+def chebyshev_ball(A, b, Ae=None, be=None, tol: Tolerance | None = None):
+    """Largest Euclidean ball ``{c + r u : ||u|| <= 1}`` inside ``{A x <= b, Ae x = be}``.
+
+    Solves ``max r  s.t.  a_i' c + ||a_i|| r <= b_i,  Ae c = be,  r <= 1e9`` (the cap keeps the LP
+    bounded for unbounded sets; ``r = inf`` is reported then). Returns ``(center, radius)``;
+    ``radius < 0`` means the set is empty, ``radius == 0`` that it has empty interior (within
+    its affine hull when equalities are given, the ball lives in that hull).
+    """
+    tol = resolve(tol)
+    A = np.asarray(A, float)
+    b = np.asarray(b, float)
+    n = A.shape[1]
+    norms = np.linalg.norm(A, axis=1)
+    Ae_ = None if Ae is None or len(Ae) == 0 else np.asarray(Ae, float)
+    if Ae_ is not None:
+        # Distance inside the affine hull: project each normal onto the hull's tangent space.
+        N = np.linalg.svd(Ae_)[2][np.linalg.matrix_rank(Ae_):].T  # basis of null(Ae)
+        norms = np.linalg.norm(A @ N @ N.T, axis=1)
+    cap = 1e9
+    Aub = np.vstack([np.c_[A, norms], np.r_[np.zeros(n), 1.0][None, :]])
+    bub = np.r_[b, cap]
+    Aeq = None if Ae_ is None else np.c_[Ae_, np.zeros(len(Ae_))]
+    res = maximize(np.r_[np.zeros(n), 1.0], Aub, bub, Aeq, None if Ae_ is None else be, tol)
+    if res.status == INFEASIBLE:
+        return np.full(n, np.nan), -np.inf
+    if res.status != OPTIMAL:
+        raise SolverError("Chebyshev-ball LP not solved", status=res.status)
+    r = res.x[-1]
+    return res.x[:n], (np.inf if r >= cap * (1 - 1e-9) else float(r))

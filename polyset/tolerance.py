@@ -1,0 +1,75 @@
+"""The one tolerance policy of the suite.
+
+All inequality rows are normalized to unit Euclidean norm, ``a_i x <= b_i`` with ``||a_i||_2 = 1``,
+before any decision is taken, so a slack is a Euclidean distance to the hyperplane. A slack
+``s = b_i - a_i x`` is then judged against
+
+    tol(b_i) = absolute + relative * max(1, |b_i|)
+
+so that a set of size 1e4 is judged with the same relative care as a set of size 1. Every
+predicate and every check in polyset, mpcverify and controllers takes its tolerance from a
+:class:`Tolerance` (``DEFAULT`` unless the caller passes another), and results report the
+tolerance they used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .errors import InvalidInputError
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Absolute and relative parts of the slack tolerance on unit-normalized rows.
+
+    ``absolute``  distance below which two hyperplanes / a point and a hyperplane coincide.
+    ``relative``  fraction of the offset ``|b|`` added to ``absolute`` for large sets.
+    ``lp``        primal/dual feasibility tolerance asked of the LP solvers (must be smaller
+                  than ``absolute`` so that solver answers can be re-verified against it).
+    """
+
+    absolute: float = 1e-8
+    relative: float = 1e-9
+    lp: float = 1e-10
+
+    def __post_init__(self) -> None:
+        for name in ("absolute", "relative", "lp"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise InvalidInputError(f"tolerance {name} must be finite and >= 0, got {value}")
+        if self.lp > self.absolute:
+            raise InvalidInputError(
+                f"LP tolerance {self.lp} must not exceed the absolute tolerance {self.absolute}"
+            )
+
+    def bound(self, scale: float | np.ndarray = 1.0) -> np.ndarray | float:
+        """Tolerance on a slack whose row has offset ``scale`` (after row normalization)."""
+        return self.absolute + self.relative * np.maximum(1.0, np.abs(scale))
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+DEFAULT = Tolerance()
+
+
+def resolve(tol: Tolerance | None) -> Tolerance:
+    """Return ``tol`` or the default policy."""
+    return DEFAULT if tol is None else tol
+
+
+def normalize_rows(A: np.ndarray, b: np.ndarray, tol: Tolerance | None = None):
+    """Scale every row of ``A x <= b`` to unit norm.
+
+    Returns ``(A_n, b_n, zero_rows)`` where ``zero_rows`` flags rows whose normal vanished
+    (``||a_i|| <= absolute``); those rows are left unscaled for the caller to judge
+    (``0 <= b_i`` is trivially true or the set is empty).
+    """
+    tol = resolve(tol)
+    norms = np.linalg.norm(A, axis=1)
+    zero = norms <= tol.absolute
+    scale = np.where(zero, 1.0, norms)
+    return A / scale[:, None], b / scale, zero
