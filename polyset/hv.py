@@ -1,20 +1,25 @@
-"""Conversions between H- and V-representation through cddlib, validated.
+"""Conversions between H- and V-representation, validated by a complete check.
 
 H-representation ``{x : A x <= b, Ae x = be}``; V-representation
 ``conv(V) + cone(R) + span(L)`` (vertices, rays, lines).
 
-cddlib in floating point can return a wrong set without complaint (seen on the quadcopter
-x-subsystem invariant-set iteration), so no conversion is trusted as it stands:
+Floating-point cddlib can return a wrong set without complaint (seen here: the quadcopter
+x-subsystem iteration; a 5-D hull of 160 points whose V->H lost 4 of its 21 facets while
+every returned row was still supported by vertices). Partial checks do not catch a *missing*
+facet or vertex, so bounded sets are validated completely:
 
-* rows are normalized before cdd sees them (:func:`polyset.tolerance.normalize_rows`);
-* every vertex must satisfy every inequality, every ray the homogeneous ones, to tolerance;
-* every inequality of a minimal H-representation must be *supported*: at least ``d``
-  vertices/rays lie on it (``d`` = dimension of the set), otherwise it is not a facet of the
-  returned vertex set and the two representations describe different sets.
+    conv(V) = {A x <= b}   iff   V ⊆ {A x <= b}   and   every facet of conv(V) is a row of A.
 
-When validation fails the conversion is retried with cdd's other row order, and for bounded
-sets small enough the exact rational engine (:mod:`polyset.exact`) is used; if none of these
-produce a validated answer, :class:`NumericalError` is raised. Nothing is invented.
+The facets of ``conv(V)`` come from an independent code (Qhull, coplanar facets merged).
+Work happens in coordinates of the affine hull, so lower-dimensional sets are handled by the
+same full-dimensional machinery (dimension 0 and 1 directly).
+
+* V -> H: Qhull's facets (validated), else cddlib's (validated).
+* H -> V: cddlib with both row orders, else the exact rational engine (:mod:`polyset.exact`)
+  for small cases; each candidate validated. Unbounded sets (rays, lines) come from cddlib and
+  get the partial check (generators satisfy the constraints, every facet is supported).
+
+If no candidate validates, :class:`NumericalError` is raised. Nothing is invented.
 """
 
 from __future__ import annotations
@@ -33,90 +38,156 @@ from .tolerance import Tolerance, normalize_rows, resolve
 def _unique_rows(V: np.ndarray, tol: Tolerance) -> np.ndarray:
     if len(V) <= 1:
         return V
-    keep = []
+    keep: list[np.ndarray] = []
     for v in V:
         if not any(np.max(np.abs(v - w)) <= tol.bound(np.max(np.abs(w))) for w in keep):
             keep.append(v)
     return np.array(keep)
 
 
+def _merge_parallel(A, b, tol: Tolerance):
+    """Merge rows with the same unit normal (Qhull's triangulated coplanar facets)."""
+    keep_A: list[np.ndarray] = []
+    keep_b: list[float] = []
+    for a, beta in zip(A, b):
+        for j, a2 in enumerate(keep_A):
+            if tol.same_hyperplane(a, beta, a2, keep_b[j]):
+                keep_b[j] = max(keep_b[j], beta)
+                break
+        else:
+            keep_A.append(a)
+            keep_b.append(beta)
+    return np.array(keep_A).reshape(-1, A.shape[1]), np.array(keep_b)
+
+
+def _hull_facets(V: np.ndarray, tol: Tolerance):
+    """Facets ``(A, b)`` of ``conv(V)`` for full-dimensional ``V`` in ``R^k``, ``k >= 1``."""
+    k = V.shape[1]
+    if k == 1:
+        return np.array([[1.0], [-1.0]]), np.array([V.max(), -V.min()])
+    hull = ConvexHull(V)
+    A, b = hull.equations[:, :-1], -hull.equations[:, -1]
+    A, b, _ = normalize_rows(A, b, tol)
+    return _merge_parallel(A, b, tol)
+
+
+def _affine_hull(V: np.ndarray, tol: Tolerance):
+    """``(x0, N, E, e)``: ``x = x0 + N z`` parameterizes aff(V); ``E x = e`` its equalities."""
+    x0 = V.mean(axis=0)
+    D = V - x0
+    scale = max(1.0, float(np.max(np.abs(V))))
+    _, s, Vt = np.linalg.svd(D, full_matrices=True)
+    rank = int(np.sum(s > tol.absolute * scale * 10))
+    N = Vt[:rank].T
+    E = Vt[rank:]
+    return x0, N, E, E @ x0
+
+
+def _rows_match(A1, b1, A2, b2, tol: Tolerance) -> bool:
+    """Whether every row of (A1, b1) is a row of (A2, b2) (unit normals, to tolerance)."""
+    if len(b1) == 0:
+        return True
+    if len(b2) == 0:
+        return False
+    G = A1 @ A2.T
+    for i in range(len(b1)):
+        j = int(np.argmax(G[i]))
+        if not tol.same_hyperplane(A1[i], b1[i], A2[j], b2[j]):
+            return False
+    return True
+
+
+def _complete_check(A, b, V, tol: Tolerance) -> bool:
+    """``conv(V) == {A x <= b}`` for full-dimensional bounded sets (see module doc)."""
+    if len(V) == 0 or np.any(V @ A.T - b > tol.bound(b)):
+        return False
+    try:
+        F, f = _hull_facets(V, tol)
+    except QhullError:
+        return False
+    return _rows_match(F, f, A, b, tol)
+
+
+def _supported(A, b, V, R, dim: int, tol: Tolerance) -> bool:
+    eps = tol.bound(b)
+    if len(V) == 0 or np.any(V @ A.T - b > eps):
+        return False
+    if len(R):
+        Rn = R / np.linalg.norm(R, axis=1, keepdims=True)
+        if np.any(Rn @ A.T > tol.absolute):
+            return False
+    support = (np.abs(V @ A.T - b) <= eps).sum(axis=0)
+    if len(R):
+        support = support + (np.abs(R / np.linalg.norm(R, axis=1, keepdims=True) @ A.T)
+                             <= tol.absolute).sum(axis=0)
+    return bool(np.all(support >= max(dim, 1)))
+
+
 def _cdd_generators(A, b, Ae, be, row_order):
-    mat = cdd.matrix_from_array(
-        np.vstack([np.c_[b, -A], np.c_[be, -Ae]]) if len(be) else np.c_[b, -A],
-        lin_set=set(range(len(b), len(b) + len(be))),
-        rep_type=cdd.RepType.INEQUALITY,
-    )
-    poly = cdd.polyhedron_from_matrix(mat, row_order=row_order)
-    gen = cdd.copy_generators(poly)
+    arr = np.vstack([np.c_[b, -A], np.c_[be, -Ae]]) if len(be) else np.c_[b, -A]
+    mat = cdd.matrix_from_array(arr, lin_set=set(range(len(b), len(b) + len(be))),
+                                rep_type=cdd.RepType.INEQUALITY)
+    gen = cdd.copy_generators(cdd.polyhedron_from_matrix(mat, row_order=row_order))
     G = np.array(gen.array, dtype=float).reshape(-1, A.shape[1] + 1)
-    lines = sorted(gen.lin_set)
     is_line = np.zeros(len(G), bool)
-    is_line[lines] = True
+    is_line[sorted(gen.lin_set)] = True
     vert = (G[:, 0] > 0.5) & ~is_line
     ray = (G[:, 0] <= 0.5) & ~is_line
     return G[vert, 1:], G[ray, 1:], G[is_line, 1:]
 
 
-def validate_vertices(A, b, Ae, be, V, R, L, tol: Tolerance, full_check: bool = True) -> bool:
-    """Whether ``(V, R, L)`` satisfy ``A x <= b, Ae x = be`` and support every row of ``A``.
-
-    ``A`` is expected row-normalized and minimal when ``full_check`` is set.
-    """
-    if len(V) == 0:
-        return False
-    eps = tol.bound(np.max(np.abs(b), initial=1.0))
-    if np.any(V @ A.T - b > eps):
-        return False
-    if len(be) and np.any(np.abs(V @ Ae.T - be) > eps):
-        return False
-    for D in (R, L):
-        if len(D):
-            Dn = D / np.linalg.norm(D, axis=1, keepdims=True)
-            if np.any(Dn @ A.T > eps):
-                return False
-            if len(L) and D is L and np.any(Dn @ A.T < -eps):
-                return False
-    if full_check and len(A):
-        tight = np.abs(V @ A.T - b) <= eps  # (k, m)
-        support = tight.sum(axis=0)
-        if len(R):
-            Rn = R / np.linalg.norm(R, axis=1, keepdims=True)
-            support = support + (np.abs(Rn @ A.T) <= eps).sum(axis=0)
-        dim = A.shape[1] - (np.linalg.matrix_rank(Ae) if len(be) else 0) - len(L)
-        if np.any(support < max(dim, 1)):
-            return False
-    return True
+def _hull_frame(Ae, be, n):
+    """``x = x0 + N z`` parameterizing ``{Ae x = be}`` (least-squares x0, orthonormal N)."""
+    if len(be) == 0:
+        return np.zeros(n), np.eye(n)
+    x0 = np.linalg.lstsq(Ae, be, rcond=None)[0]
+    rank = np.linalg.matrix_rank(Ae)
+    N = np.linalg.svd(Ae)[2][rank:].T
+    return x0, N
 
 
 def h_to_v(A, b, Ae=None, be=None, tol: Tolerance | None = None):
-    """Vertices, rays and lines of ``{A x <= b, Ae x = be}`` (``A`` minimal, rows normalized).
+    """Vertices, rays and lines ``(V, R, L)`` of a non-empty ``{A x <= b, Ae x = be}``.
 
-    Returns ``(V, R, L)``; ``V`` is empty for an empty set.
+    ``A`` should be minimal (see :func:`polyset.redundancy.minimal_hrep`).
     """
     tol = resolve(tol)
     n = A.shape[1]
     Ae = np.zeros((0, n)) if Ae is None else Ae
     be = np.zeros(0) if be is None else be
-    A, b, _ = normalize_rows(A, b, tol)
-    if len(be):
-        Ae, be, _ = normalize_rows(Ae, be, tol)
+    x0, N = _hull_frame(Ae, be, n)
+    k = N.shape[1]
+    Z = np.zeros((0, n))
+    if k == 0:
+        return x0[None, :], Z, Z
+    Az, bz, zero = normalize_rows(A @ N, b - A @ x0, tol)
+    Az, bz = Az[~zero], bz[~zero]
     errors = []
+
+    def lift(Vz):
+        return x0 + Vz @ N.T
+
     for order in (cdd.RowOrderType.LEX_MIN, cdd.RowOrderType.MAX_INDEX):
         try:
-            V, R, L = _cdd_generators(A, b, Ae, be, order)
+            V, R, L = _cdd_generators(Az, bz, np.zeros((0, k)), np.zeros(0), order)
         except (RuntimeError, ValueError) as exc:  # cdd: "Numerical inconsistency" etc.
             errors.append(str(exc))
             continue
         V = _unique_rows(V, tol)
-        if validate_vertices(A, b, Ae, be, V, R, L, tol):
-            return V, R, L
-        errors.append(f"row order {order.name}: vertices failed validation")
-    if not len(be) and len(b) and comb(len(b), n) <= MAX_SUBSETS:
-        Vq = exact_vertices(A, b)
-        V = np.array([[float(x) for x in v] for v in Vq]).reshape(-1, n)
-        if len(V) and validate_vertices(A, b, Ae, be, V, np.zeros((0, n)), np.zeros((0, n)), tol):
-            return V, np.zeros((0, n)), np.zeros((0, n))
-        errors.append("exact enumeration: no validated vertex set")
+        if len(R) == 0 and len(L) == 0:
+            if _complete_check(Az, bz, V, tol):
+                return lift(V), Z, Z
+            errors.append(f"cdd ({order.name}): vertices failed the complete check")
+        else:
+            if _supported(Az, bz, V, R, k - len(L), tol):
+                return lift(V), R @ N.T, L @ N.T
+            errors.append(f"cdd ({order.name}): generators failed validation")
+    if len(bz) and comb(len(bz), k) <= MAX_SUBSETS:
+        Vq = exact_vertices(Az, bz)
+        V = np.array([[float(x) for x in v] for v in Vq]).reshape(-1, k)
+        if _complete_check(Az, bz, V, tol):
+            return lift(V), Z, Z
+        errors.append("exact enumeration: no validated vertex set (unbounded?)")
     raise NumericalError("H->V conversion failed validation: " + "; ".join(errors))
 
 
@@ -124,51 +195,41 @@ def v_to_h(V, tol: Tolerance | None = None):
     """Minimal H-representation ``(A, b, Ae, be)`` of ``conv(V)`` (rows normalized)."""
     tol = resolve(tol)
     V = np.asarray(V, float)
-    k, n = V.shape
+    n = V.shape[1]
+    x0, N, E, e = _affine_hull(V, tol)
+    k = N.shape[1]
+    if len(e):
+        E, e, _ = normalize_rows(E, e, tol)
+    if k == 0:
+        return np.zeros((0, n)), np.zeros(0), E, e
+    Vz = (V - x0) @ N
     errors = []
+    candidates = []
     try:
-        mat = cdd.matrix_from_array(np.c_[np.ones(k), V], rep_type=cdd.RepType.GENERATOR)
-        poly = cdd.polyhedron_from_matrix(mat)
-        ine = cdd.copy_inequalities(poly)
-        H = np.array(ine.array, dtype=float).reshape(-1, n + 1)
-        lin = np.zeros(len(H), bool)
-        lin[sorted(ine.lin_set)] = True
-        A, b = -H[~lin, 1:], H[~lin, 0]
-        Ae, be = -H[lin, 1:], H[lin, 0]
-        keep = np.linalg.norm(A, axis=1) > tol.absolute
-        A, b = A[keep], b[keep]
-        A, b, _ = normalize_rows(A, b, tol)
-        if len(be):
-            Ae, be, _ = normalize_rows(Ae, be, tol)
-        if validate_vertices(A, b, Ae, be, V, np.zeros((0, n)), np.zeros((0, n)), tol,
-                             full_check=True):
-            return A, b, Ae, be
-        errors.append("cdd inequalities failed validation")
-    except (RuntimeError, ValueError) as exc:
-        errors.append(str(exc))
-    # Fallback for full-dimensional point sets: Qhull's facets, merged and validated.
-    try:
-        hull = ConvexHull(V)
-        A, b = hull.equations[:, :-1], -hull.equations[:, -1]
-        A, b, _ = normalize_rows(A, b, tol)
-        A, b = _merge_parallel(A, b, tol)
-        Z = np.zeros((0, n))
-        if validate_vertices(A, b, Z, np.zeros(0), V, Z, Z, tol):
-            return A, b, Z, np.zeros(0)
-        errors.append("qhull facets failed validation")
+        candidates.append(("qhull", _hull_facets(Vz, tol)))
     except QhullError as exc:
         errors.append(f"qhull: {str(exc).splitlines()[0]}")
+    for name, (Az, bz) in candidates:
+        if _complete_check(Az, bz, Vz, tol):
+            return _lift_rows(Az, bz, x0, N, E, e, tol)
+        errors.append(f"{name}: facets failed validation")
+    try:
+        mat = cdd.matrix_from_array(np.c_[np.ones(len(Vz)), Vz], rep_type=cdd.RepType.GENERATOR)
+        ine = cdd.copy_inequalities(cdd.polyhedron_from_matrix(mat))
+        H = np.array(ine.array, dtype=float).reshape(-1, k + 1)
+        Az, bz, zero = normalize_rows(-H[:, 1:], H[:, 0], tol)
+        Az, bz = Az[~zero], bz[~zero]
+        if _complete_check(Az, bz, Vz, tol):
+            return _lift_rows(Az, bz, x0, N, E, e, tol)
+        errors.append("cdd: inequalities failed the complete check")
+    except (RuntimeError, ValueError) as exc:
+        errors.append(f"cdd: {exc}")
     raise NumericalError("V->H conversion failed validation: " + "; ".join(errors))
 
 
-def _merge_parallel(A, b, tol: Tolerance):
-    keep_A, keep_b = [], []
-    for a, beta in zip(A, b):
-        for j, a2 in enumerate(keep_A):
-            if a @ a2 >= 1 - tol.absolute:
-                keep_b[j] = min(keep_b[j], beta)
-                break
-        else:
-            keep_A.append(a)
-            keep_b.append(beta)
-    return np.array(keep_A), np.array(keep_b)
+def _lift_rows(Az, bz, x0, N, E, e, tol):
+    """Rows ``a_z z <= b_z`` in hull coordinates as ``a_z N' x <= b_z + a_z N' x0``."""
+    A = Az @ N.T
+    b = bz + A @ x0
+    A, b, _ = normalize_rows(A, b, tol)
+    return A, b, E, e

@@ -119,11 +119,11 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
     if np.any(y < -eps * np.maximum(1.0, 1.0 / np.maximum(row_norms[:m], 1e-300))):
         return None
     cnorm = max(1.0, float(np.linalg.norm(c)))
-    if np.linalg.norm(C.T @ lam - c) > 1e3 * tol.absolute * cnorm:
+    if np.linalg.norm(C.T @ lam - c) > tol.absolute * cnorm:
         return None
     primal = float(c @ x)
     dual = float(b @ np.maximum(y, 0.0) + be @ z)
-    if abs(dual - primal) > 1e3 * tol.absolute * max(1.0, abs(primal), cnorm * scale):
+    if abs(dual - primal) > tol.bound(max(abs(primal), cnorm * scale)):
         return None
     return LPResult(OPTIMAL, primal, x, "daqp")
 
@@ -189,8 +189,14 @@ def maximize(
     tol = resolve(tol)
     c = np.asarray(c, dtype=float).ravel()
     n = len(c)
-    A, b = (_empty(n) if A is None else (np.asarray(A, float).reshape(-1, n), np.asarray(b, float).ravel()))
-    Ae, be = (_empty(n) if Ae is None else (np.asarray(Ae, float).reshape(-1, n), np.asarray(be, float).ravel()))
+    if A is None:
+        A, b = _empty(n)
+    else:
+        A, b = np.asarray(A, float).reshape(-1, n), np.asarray(b, float).ravel()
+    if Ae is None:
+        Ae, be = _empty(n)
+    else:
+        Ae, be = np.asarray(Ae, float).reshape(-1, n), np.asarray(be, float).ravel()
     if len(A) != len(b) or len(Ae) != len(be):
         raise InvalidInputError(
             f"LP rows and offsets disagree: A has {len(A)} rows, b {len(b)}; Ae {len(Ae)}, be {len(be)}"

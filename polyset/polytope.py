@@ -79,7 +79,10 @@ class Polytope:
     __hash__ = None  # equality is geometric (mutual containment), not hashable
 
     def __init__(self, A, b, Ae=None, be=None, *, tol: Tolerance | None = None):
-        A = np.asarray(A, dtype=float) if not isinstance(A, np.ndarray) else A
+        try:
+            A = np.asarray(A, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"A is not a numeric array: {exc}") from None
         if A.ndim != 2:
             raise InvalidInputError(f"A must be a 2-D array (m x n), got shape {np.shape(A)}")
         n = A.shape[1]

@@ -17,10 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InvalidInputError
+from .errors import EmptySetError, InvalidInputError
 from .polytope import Polytope
 from .redundancy import minimal_hrep
-from .errors import EmptySetError
 
 
 def _parse_dims(P: Polytope, dims) -> list[int]:
@@ -75,7 +74,8 @@ def _fourier_motzkin(P: Polytope, dims: list[int]) -> Polytope:
         pb = be[row] / Ae[row, col]
         A, b = A - np.outer(A[:, col], piv), b - A[:, col] * pb
         others = np.arange(len(be)) != row
-        Ae[others], be[others] = Ae[others] - np.outer(Ae[others, col], piv), be[others] - Ae[others, col] * pb
+        coef = Ae[others, col]
+        Ae[others], be[others] = Ae[others] - np.outer(coef, piv), be[others] - coef * pb
         Ae[row], be[row] = 0.0, 0.0
         A[:, col] = 0.0
         Ae[:, col] = 0.0

@@ -43,20 +43,25 @@ def _dedupe_parallel(A, b, tol: Tolerance):
     m = len(b)
     if m == 0:
         return A, b, []
+    scale = float(np.max(np.abs(b), initial=1.0))
     G = A @ A.T
     alive = np.ones(m, bool)
     for i in range(m):
         if not alive[i]:
             continue
-        same = np.flatnonzero(alive & (G[i] >= 1.0 - tol.absolute))
+        cand = np.flatnonzero(alive & (G[i] >= 0.5))
+        same = [j for j in cand if tol.same_normal(A[i], A[j], scale)]
         if len(same) > 1:
-            best = same[np.argmin(b[same])]
+            best = same[int(np.argmin(b[same]))]
             alive[same] = False
             alive[best] = True
     A, b = A[alive], b[alive]
     G = A @ A.T
-    i_idx, j_idx = np.nonzero(np.triu(G <= -1.0 + tol.absolute, 1))
-    return A, b, list(zip(i_idx.tolist(), j_idx.tolist()))
+    pairs = []
+    for i, j in zip(*np.nonzero(np.triu(G <= -0.5, 1))):
+        if tol.same_normal(A[i], -A[j], scale):
+            pairs.append((int(i), int(j)))
+    return A, b, pairs
 
 
 def _reduce_equalities(Ae, be, tol: Tolerance):

@@ -49,6 +49,20 @@ class Tolerance:
         """Tolerance on a slack whose row has offset ``scale`` (after row normalization)."""
         return self.absolute + self.relative * np.maximum(1.0, np.abs(scale))
 
+    def same_normal(self, a1: np.ndarray, a2: np.ndarray, scale: float = 1.0) -> bool:
+        """Whether unit normals ``a1``, ``a2`` are equal for a set of size ``scale``.
+
+        Two hyperplanes with the same offset and normals ``delta`` apart drift by up to
+        ``delta * scale`` within a region of radius ``scale``; that drift must stay within
+        :meth:`bound`.
+        """
+        return bool(np.linalg.norm(a1 - a2) * max(1.0, abs(scale)) <= self.bound(scale))
+
+    def same_hyperplane(self, a1, b1, a2, b2) -> bool:
+        """Whether ``a1 x = b1`` and ``a2 x = b2`` (unit normals) are the same hyperplane."""
+        scale = max(abs(b1), abs(b2))
+        return self.same_normal(a1, a2, scale) and abs(b1 - b2) <= self.bound(scale)
+
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
 
@@ -64,12 +78,12 @@ def resolve(tol: Tolerance | None) -> Tolerance:
 def normalize_rows(A: np.ndarray, b: np.ndarray, tol: Tolerance | None = None):
     """Scale every row of ``A x <= b`` to unit norm.
 
-    Returns ``(A_n, b_n, zero_rows)`` where ``zero_rows`` flags rows whose normal vanished
-    (``||a_i|| <= absolute``); those rows are left unscaled for the caller to judge
-    (``0 <= b_i`` is trivially true or the set is empty).
+    Returns ``(A_n, b_n, zero_rows)`` where ``zero_rows`` flags rows whose normal vanishes
+    (exactly, or below 1e-300 where dividing would overflow; a row of norm 1e-8 is a
+    legitimate constraint that normalization makes well-scaled). Zero rows are left unscaled
+    for the caller to judge (``0 <= b_i`` is trivially true, or the set is empty).
     """
-    tol = resolve(tol)
     norms = np.linalg.norm(A, axis=1)
-    zero = norms <= tol.absolute
+    zero = norms <= 1e-300
     scale = np.where(zero, 1.0, norms)
     return A / scale[:, None], b / scale, zero

@@ -1,0 +1,155 @@
+"""Malformed and degenerate inputs: the typed error or the correct result each one gets."""
+
+import numpy as np
+import pytest
+
+from polyset import (
+    EmptySetError,
+    InvalidInputError,
+    Polytope,
+    UnboundedSetError,
+    project,
+)
+
+SQUARE = Polytope.from_box([-1, -1], [1, 1])
+
+ERRORS = [
+    ("NaN in A", lambda: Polytope([[np.nan, 0.0]], [1.0]), InvalidInputError),
+    ("Inf in b", lambda: Polytope([[1.0, 0.0]], [np.inf]), InvalidInputError),
+    ("A is 1-D", lambda: Polytope([1.0, 0.0], [1.0]), InvalidInputError),
+    ("rows of A and b disagree", lambda: Polytope(np.eye(2), [1.0]), InvalidInputError),
+    ("equalities disagree", lambda: Polytope(np.eye(2), [1, 1], [[1.0, 0.0]], [1, 2]),
+     InvalidInputError),
+    ("zero columns", lambda: Polytope(np.zeros((1, 0)), [1.0]), InvalidInputError),
+    ("non-numeric", lambda: Polytope([["a", "b"]], [1.0]), InvalidInputError),
+    ("NaN vertex", lambda: Polytope.from_vertices([[0.0, np.nan]]), InvalidInputError),
+    ("no vertices", lambda: Polytope.from_vertices(np.zeros((0, 2))), InvalidInputError),
+    ("box lb > ub is fine but lb=+inf is not", lambda: Polytope.from_box([np.inf], [1.0]),
+     InvalidInputError),
+    ("box sizes differ", lambda: Polytope.from_box([0, 0], [1]), InvalidInputError),
+    ("point with wrong size", lambda: SQUARE.contains([1.0, 2.0, 3.0]), InvalidInputError),
+    ("NaN point", lambda: SQUARE.contains([np.nan, 0.0]), InvalidInputError),
+    ("volume of a half-plane", lambda: Polytope([[1.0, 0.0]], [1.0]).volume(), UnboundedSetError),
+    ("sampling a half-plane", lambda: Polytope([[1.0, 0.0]], [1.0]).sample(3), UnboundedSetError),
+    ("sampling the empty set", lambda: Polytope.empty(2).sample(3), EmptySetError),
+    ("Chebyshev ball of the empty set", lambda: Polytope.empty(2).chebyshev_ball(),
+     EmptySetError),
+    ("projection out of range", lambda: SQUARE.project([2]), InvalidInputError),
+    ("projection with repeats", lambda: SQUARE.project([0, 0]), InvalidInputError),
+    ("dimension mismatch in intersection", lambda: SQUARE & Polytope.from_box([0], [1]),
+     InvalidInputError),
+    ("difference by an unbounded set", lambda: SQUARE - Polytope([[1.0, 0.0]], [1.0]),
+     UnboundedSetError),
+    ("map with wrong shape", lambda: SQUARE.affine_map(np.eye(3)), InvalidInputError),
+    ("negative scale", lambda: SQUARE.scale(-1.0), InvalidInputError),
+]
+
+
+@pytest.mark.parametrize("case,call,error", ERRORS, ids=[c[0] for c in ERRORS])
+def test_malformed_input_gets_a_typed_error(case, call, error):
+    with pytest.raises(error):
+        call()
+
+
+def test_error_messages_name_the_problem():
+    with pytest.raises(InvalidInputError, match="A has 2 rows but b has 1"):
+        Polytope(np.eye(2), [1.0])
+    with pytest.raises(InvalidInputError, match="NaN or Inf"):
+        Polytope([[np.nan, 0.0]], [1.0])
+    with pytest.raises(UnboundedSetError, match="unbounded"):
+        Polytope([[1.0, 0.0]], [1.0]).volume()
+
+
+def test_empty_set_is_detected_not_crashed_on():
+    E = Polytope([[1.0, 0.0], [-1.0, 0.0]], [-1.0, -1.0])  # x <= -1 and x >= 1
+    assert E.is_empty and E.volume() == 0.0 and not E.contains([0.0, 0.0])
+    assert E.n_constraints == 0 and SQUARE.contains(E)
+
+
+def test_empty_after_intersection_and_after_projection():
+    far = SQUARE.translate([5.0, 0.0])
+    I = SQUARE & far
+    assert I.is_empty
+    assert project(I, [0]).is_empty  # a peer returned a non-empty interval here
+
+
+def test_lower_dimensional_set_is_kept_not_called_empty():
+    seg = Polytope([[0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.0]], [0.0, 0.0, 1.0, 1.0])
+    assert not seg.is_empty and not seg.is_full_dimensional
+    assert seg.volume() == 0.0
+    assert len(seg.Ae) == 1 and np.allclose(np.abs(seg.Ae), [[0.0, 1.0]])
+    assert seg.contains([0.5, 0.0]) and not seg.contains([0.5, 1e-3])
+    assert np.allclose(sorted(seg.vertices[:, 0]), [-1.0, 1.0])
+    X = seg.sample(20, 1)
+    assert np.allclose(X[:, 1], 0.0)
+
+
+def test_single_point_set():
+    p = Polytope.from_vertices([[1.0, 2.0]])
+    assert p.contains([1.0, 2.0]) and not p.contains([1.0, 2.1]) and p.volume() == 0.0
+    assert p.is_bounded and not p.is_full_dimensional
+
+
+def test_duplicate_and_nearly_parallel_facets():
+    A = np.array([[1.0, 0.0], [1.0, 0.0], [2.0, 0.0], [1.0, 1e-12], [-1.0, 0.0],
+                  [0.0, 1.0], [0.0, -1.0]])
+    b = np.array([1.0, 1.0, 2.0, 1.0, 1.0, 1.0, 1.0])
+    P = Polytope(A, b)
+    assert P.n_constraints == 4 and P == SQUARE
+    # nearly parallel but distinct facets are both kept
+    Q = Polytope(np.vstack([SQUARE.A, [[1.0, 1e-3]]]), np.r_[SQUARE.b, 0.9995])
+    assert Q.n_constraints == 5
+
+
+@pytest.mark.parametrize("scale", [1e-8, 1e-4, 1.0, 1e4, 1e8])
+def test_badly_scaled_rows_give_the_same_set(scale):
+    A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0]])
+    b = np.array([1.0, 1.0, 1.0, 1.0, 1.5])
+    s = np.array([scale, 1.0, 1 / scale, scale, 1.0])
+    P = Polytope(A * s[:, None], b * s)
+    assert P.n_constraints == 5
+    assert np.isclose(P.volume(), 4.0 - 0.125)
+
+
+def test_large_sets_are_judged_relatively():
+    P = Polytope.from_box([-1e6, -1e6], [1e6, 1e6])
+    assert np.isclose(P.volume(), 4e12)
+    assert P.contains([1e6 + 1e-4, 0.0])          # within the relative tolerance
+    assert not P.contains([1e6 + 10.0, 0.0])
+
+
+def test_unbounded_sets_are_handled_where_it_makes_sense():
+    H = Polytope([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]], [1.0, 1.0, 0.0])  # strip, y <= 0
+    assert not H.is_bounded and len(H.rays) == 1
+    assert H.support([0.0, 1.0]) == 0.0 and H.support([0.0, -1.0]) == np.inf
+    assert H.project([0]) == Polytope.from_box([-1], [1])  # a peer refused this projection
+    assert H.project([1]) == Polytope([[1.0]], [0.0])
+    S = H + SQUARE
+    assert not S.is_bounded and S.contains([2.0, -100.0]) and not S.contains([2.1, 0.0])
+
+
+def test_implicit_equalities_from_opposite_rows():
+    P = Polytope([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], [0.5, -0.5, 1.0, 1.0])
+    assert len(P.Ae) == 1 and P.volume() == 0.0 and P.contains([0.5, 0.3])
+
+
+def test_contains_is_vectorized():
+    X = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 1.0]])
+    assert SQUARE.contains(X).tolist() == [True, False, True]
+    assert SQUARE.contains(X[0]) is True
+
+
+def test_singular_and_non_square_maps():
+    line = SQUARE.affine_map([[1.0, 1.0]])
+    assert line == Polytope.from_box([-2], [2])
+    flat = SQUARE.affine_map([[1.0, 0.0], [0.0, 0.0]])
+    assert flat.volume() == 0.0 and flat.contains([1.0, 0.0]) and not flat.contains([0.0, 0.5])
+    lifted = SQUARE.affine_map([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    assert lifted.dim == 3 and not lifted.is_full_dimensional
+
+
+def test_volume_after_a_failed_enumeration_is_not_reported():
+    """A peer library returned volume 0 after its vertex enumeration failed; an unbounded set
+    must raise instead of reporting a number."""
+    with pytest.raises(UnboundedSetError):
+        Polytope(np.array([[1.0, 1.0], [-1.0, 1.0]]), [1.0, 1.0]).volume()
