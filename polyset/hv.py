@@ -32,7 +32,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from .errors import NumericalError
 from .exact import MAX_SUBSETS, exact_vertices
-from .tolerance import Tolerance, normalize_rows, resolve
+from .tolerance import Tolerance, group_equal_rows, normalize_rows, resolve
 
 
 def _unique_rows(V: np.ndarray, tol: Tolerance) -> np.ndarray:
@@ -46,18 +46,10 @@ def _unique_rows(V: np.ndarray, tol: Tolerance) -> np.ndarray:
 
 
 def _merge_parallel(A, b, tol: Tolerance):
-    """Merge rows with the same unit normal (Qhull's triangulated coplanar facets)."""
-    keep_A: list[np.ndarray] = []
-    keep_b: list[float] = []
-    for a, beta in zip(A, b):
-        for j, a2 in enumerate(keep_A):
-            if tol.same_hyperplane(a, beta, a2, keep_b[j]):
-                keep_b[j] = max(keep_b[j], beta)
-                break
-        else:
-            keep_A.append(a)
-            keep_b.append(beta)
-    return np.array(keep_A).reshape(-1, A.shape[1]), np.array(keep_b)
+    """Merge rows of the same hyperplane (Qhull's triangulated coplanar facets)."""
+    labels = group_equal_rows(A, b, tol)
+    first = np.unique(labels)
+    return A[first], b[first]
 
 
 def _hull_facets(V: np.ndarray, tol: Tolerance):
@@ -98,14 +90,28 @@ def _rows_match(A1, b1, A2, b2, tol: Tolerance) -> bool:
 
 
 def _complete_check(A, b, V, tol: Tolerance) -> bool:
-    """``conv(V) == {A x <= b}`` for full-dimensional bounded sets (see module doc)."""
+    """``conv(V) == {A x <= b}`` for full-dimensional bounded sets (see module doc).
+
+    Each facet ``F_i x <= f_i`` of ``conv(V)`` (Qhull) must be a row of ``A`` or, failing a
+    match to tolerance (Qhull's normals of thin simplices carry rounding), be *implied* by
+    ``A x <= b``: ``max {F_i x : A x <= b} <= f_i + tol`` by a certified LP. Then
+    ``{A x <= b} ⊆ conv(V)``, and ``V`` satisfying ``A x <= b`` gives the converse.
+    """
+    from . import lp
+
     if len(V) == 0 or np.any(V @ A.T - b > tol.bound(b)):
         return False
     try:
         F, f = _hull_facets(V, tol)
     except QhullError:
         return False
-    return _rows_match(F, f, A, b, tol)
+    for Fi, fi in zip(F, f):
+        if _rows_match(Fi[None, :], np.array([fi]), A, b, tol):
+            continue
+        res = lp.maximize(Fi, A, b, tol=tol)
+        if res.status != lp.OPTIMAL or res.value > fi + tol.bound(fi):
+            return False
+    return True
 
 
 def _supported(A, b, V, R, dim: int, tol: Tolerance) -> bool:

@@ -86,7 +86,7 @@ def _violation(A, b, Ae, be, x) -> float:
 
 
 def _scale(b, be) -> float:
-    return max(1.0, float(np.max(np.abs(np.r_[b, be]), initial=0.0)))
+    return max(1.0, float(np.max(np.abs(b), initial=0.0)), float(np.max(np.abs(be), initial=0.0)))
 
 
 def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
@@ -94,18 +94,20 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
     m, me = len(b), len(be)
     if m + me == 0:
         return None
-    C = np.vstack([A, Ae]) if me else A
-    upper = np.r_[b, be]
-    lower = np.r_[np.full(m, -1e30), be]
-    sense = np.r_[np.zeros(m, dtype=np.int32), np.full(me, 5, dtype=np.int32)].astype(np.int32)
+    if me:
+        C = np.vstack([A, Ae])
+        upper = np.concatenate([b, be])
+        lower = np.concatenate([np.full(m, -1e30), be])
+        sense = np.concatenate([np.zeros(m, np.int32), np.full(me, 5, np.int32)])
+    else:
+        C, upper, lower, sense = A, b, np.full(m, -1e30), np.zeros(m, np.int32)
     stats.daqp += 1
-    try:
-        x, _, flag, info = daqp.solve(
-            np.zeros((n, n)), -c, np.ascontiguousarray(C), upper, lower, sense,
-            eps_prox=1e-2, primal_tol=tol.lp, iter_limit=5000,
-        )
-    except Exception:  # noqa: BLE001 - DAQP failures fall through to HiGHS
-        return None
+    # DAQP needs writable C-contiguous buffers (polyset's own arrays are read-only).
+    x, _, flag, info = daqp.solve(
+        np.zeros((n, n)), np.array(-c), np.array(C, order="C"), np.array(upper),
+        np.array(lower), np.array(sense, dtype=np.int32),
+        eps_prox=1e-2, primal_tol=tol.lp, iter_limit=5000,
+    )
     if flag != 1:
         return None
     x = np.asarray(x, dtype=float)
@@ -115,14 +117,13 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
     eps = tol.bound(scale)
     if _violation(A, b, Ae, be, x) > eps:
         return None
-    row_norms = np.linalg.norm(C, axis=1)
-    if np.any(y < -eps * np.maximum(1.0, 1.0 / np.maximum(row_norms[:m], 1e-300))):
+    if m and np.min(y) < -eps:
         return None
     cnorm = max(1.0, float(np.linalg.norm(c)))
     if np.linalg.norm(C.T @ lam - c) > tol.absolute * cnorm:
         return None
     primal = float(c @ x)
-    dual = float(b @ np.maximum(y, 0.0) + be @ z)
+    dual = float(b @ np.maximum(y, 0.0) + (be @ z if me else 0.0))
     if abs(dual - primal) > tol.bound(max(abs(primal), cnorm * scale)):
         return None
     return LPResult(OPTIMAL, primal, x, "daqp")

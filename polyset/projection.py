@@ -2,12 +2,13 @@
 
 Two methods, chosen by the case:
 
-* **vertex projection** (bounded sets of modest size): project the vertices, take the hull;
-* **Fourier–Motzkin elimination** (unbounded sets, or when the vertices are not known and the
-  set is large): equalities are used first to substitute variables away exactly; then each
-  remaining variable ``z_j`` is eliminated by pairing every row with positive coefficient with
-  every row with negative coefficient, followed by a minimal-representation pass so that the
-  row count stays small.
+* **vertex projection** (bounded sets whose vertices are known, or with more than two
+  coordinates to eliminate): project the vertices, take the hull;
+* **Fourier–Motzkin elimination** (one or two coordinates to eliminate, as in the pre-set of
+  a system with one or two inputs, or an unbounded set): equalities are used first to
+  substitute variables away exactly; then each remaining variable ``z_j`` is eliminated by
+  pairing every row with positive coefficient with every row with negative coefficient,
+  followed by a minimal-representation pass so that the row count stays small.
 
 The result is a minimal representation in canonical row order, so it does not depend on the
 order of the input rows.
@@ -42,8 +43,13 @@ def project(P: Polytope, dims, method: str | None = None) -> Polytope:
     if P.is_empty:
         return Polytope.empty(len(dims))
     if method is None:
-        vertices_known = P._V is not None
-        method = "vertex" if P.is_bounded and (vertices_known or P.dim <= 6) else "fourier-motzkin"
+        eliminated = P.dim - len(dims)
+        if P._V is not None and P._bounded:
+            method = "vertex"
+        elif eliminated <= 2 or not P.is_bounded:
+            method = "fourier-motzkin"
+        else:
+            method = "vertex"
     if method == "vertex":
         return Polytope.from_vertices(P.vertices[:, dims], tol=P.tol)
     if method != "fourier-motzkin":

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import lp
 from .errors import EmptySetError
-from .tolerance import Tolerance, normalize_rows, resolve
+from .tolerance import Tolerance, group_equal_rows, normalize_rows, resolve
 
 
 def _canonical_order(A: np.ndarray, b: np.ndarray):
@@ -44,23 +44,23 @@ def _dedupe_parallel(A, b, tol: Tolerance):
     if m == 0:
         return A, b, []
     scale = float(np.max(np.abs(b), initial=1.0))
-    G = A @ A.T
-    alive = np.ones(m, bool)
-    for i in range(m):
-        if not alive[i]:
-            continue
-        cand = np.flatnonzero(alive & (G[i] >= 0.5))
-        same = [j for j in cand if tol.same_normal(A[i], A[j], scale)]
-        if len(same) > 1:
-            best = same[int(np.argmin(b[same]))]
-            alive[same] = False
-            alive[best] = True
-    A, b = A[alive], b[alive]
-    G = A @ A.T
+    labels = group_equal_rows(A, b, tol, normals_only=True)
+    keep = []
+    for lab in np.unique(labels):
+        members = np.flatnonzero(labels == lab)
+        keep.append(members[int(np.argmin(b[members]))])
+    keep = np.sort(np.array(keep))
+    A, b = A[keep], b[keep]
+    # Opposite pairs: the same grouping on the rows and their negatives.
+    both = np.vstack([A, -A])
+    lab2 = group_equal_rows(both, np.r_[b, b], tol, normals_only=True)
     pairs = []
-    for i, j in zip(*np.nonzero(np.triu(G <= -0.5, 1))):
-        if tol.same_normal(A[i], -A[j], scale):
-            pairs.append((int(i), int(j)))
+    m2 = len(b)
+    for i in range(m2):
+        partners = np.flatnonzero(lab2[m2:] == lab2[i])
+        for j in partners:
+            if j > i and tol.same_normal(A[i], -A[j], scale):
+                pairs.append((i, int(j)))
     return A, b, pairs
 
 
@@ -97,10 +97,14 @@ def _ray_shoot(A, b, center, directions):
     hits = set()
     if T.size == 0:
         return hits
-    order = np.argsort(T, axis=0)
-    first = order[0]
-    t1 = T[first, np.arange(T.shape[1])]
-    t2 = T[order[1], np.arange(T.shape[1])] if len(b) > 1 else np.full_like(t1, np.inf)
+    cols = np.arange(T.shape[1])
+    if len(b) > 1:
+        part = np.argpartition(T, 1, axis=0)
+        first, second = part[0], part[1]
+        t1, t2 = T[first, cols], T[second, cols]
+    else:
+        first = np.zeros(T.shape[1], int)
+        t1, t2 = T[0], np.full(T.shape[1], np.inf)
     ok = np.isfinite(t1) & (t2 > t1 * (1 + 1e-9) + 1e-12)
     hits.update(first[ok].tolist())
     return hits

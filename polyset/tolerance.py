@@ -58,6 +58,10 @@ class Tolerance:
         """
         return bool(np.linalg.norm(a1 - a2) * max(1.0, abs(scale)) <= self.bound(scale))
 
+    def same_normal_mask(self, A: np.ndarray, a: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """Vectorized :meth:`same_normal` of every row of ``A`` against ``a``."""
+        return np.linalg.norm(A - a, axis=1) * max(1.0, abs(scale)) <= self.bound(scale)
+
     def same_hyperplane(self, a1, b1, a2, b2) -> bool:
         """Whether ``a1 x = b1`` and ``a2 x = b2`` (unit normals) are the same hyperplane."""
         scale = max(abs(b1), abs(b2))
@@ -73,6 +77,32 @@ DEFAULT = Tolerance()
 def resolve(tol: Tolerance | None) -> Tolerance:
     """Return ``tol`` or the default policy."""
     return DEFAULT if tol is None else tol
+
+
+def group_equal_rows(A: np.ndarray, b: np.ndarray, tol: Tolerance | None = None,
+                     normals_only: bool = False) -> np.ndarray:
+    """Group label per row: rows with the same unit normal (and offset unless
+    ``normals_only``) under the policy share a label. Sort-based, ``O(m log m)``.
+
+    Rows are sorted by their rounded coefficients and neighbours compared with
+    :meth:`Tolerance.same_normal` / :meth:`Tolerance.same_hyperplane`; a pair that rounding
+    separates stays in two groups, which callers must tolerate (a duplicate row is still a
+    correct description, and redundancy removal drops it).
+    """
+    tol = resolve(tol)
+    m = len(b)
+    labels = np.arange(m)
+    if m <= 1:
+        return labels
+    keys = np.round(A if normals_only else np.c_[A, b], 7)
+    order = np.lexsort(keys.T[::-1])
+    scale = float(np.max(np.abs(b), initial=1.0))
+    for prev, cur in zip(order[:-1], order[1:]):
+        same = (tol.same_normal(A[prev], A[cur], scale) if normals_only
+                else tol.same_hyperplane(A[prev], b[prev], A[cur], b[cur]))
+        if same:
+            labels[cur] = labels[prev]
+    return labels
 
 
 def normalize_rows(A: np.ndarray, b: np.ndarray, tol: Tolerance | None = None):
