@@ -50,7 +50,7 @@ def pre_set(system: LinearSystem, S: Polytope, *, robust: bool = True) -> Polyto
         S = S - system.W
         if S.is_empty:
             return Polytope.empty(system.n)
-    n, m = system.n, system.m
+    n = system.n
     if S.is_empty:
         return Polytope.empty(n)
     if (S.is_bounded and system.U.is_bounded and np.linalg.cond(system.A) < 1e8):
@@ -125,7 +125,7 @@ def max_positive_invariant(
             raise DimensionError(f"W has dimension {W.dim}, X has {X.dim}")
         if not W.is_bounded:
             raise UnboundedSetError("the disturbance set W must be bounded")
-    rows, offs = [H], [h]
+
     R = H.copy()
     r = h.copy()
     Ak = np.eye(X.dim)

@@ -1,0 +1,266 @@
+"""Terminal-ingredient certificates: the standing assumptions of MPC stability, checked.
+
+For terminal set ``Xf``, terminal cost ``Vf(x) = x' P x``, local law ``u = -K x`` and stage
+cost ``l(x, u) = x'Qx + u'Ru`` (Rawlings, Mayne & Diehl, *Model Predictive Control: Theory,
+Computation, and Design*, 2nd ed., 2017, Assumptions 2.2, 2.3, 2.14; Mayne, Rawlings, Rao &
+Scokaert, Automatica 36, 2000), :func:`check_terminal_ingredients` returns one
+:class:`CheckResult` per condition:
+
+``stage_cost.Q_psd``        ``Q ⪰ 0``: margin ``λ_min(Q)``
+``stage_cost.R_pd``         ``R ≻ 0``: margin ``λ_min(R)``
+``stage_cost.Q_pd``         ``Q ≻ 0`` (what "positive definite stage cost" means); when it fails
+                            stability rests on the next check (the detectability form of the
+                            theorem, RMD 2017 Sec. 2.7; Grimm et al., IEEE TAC 2005)
+``stage_cost.detectable``   ``(A, Q^½)`` detectable
+``terminal.set_in_X``       ``Xf ⊆ X``: margin ``min_i (b_i - h_Xf(a_i))``
+``terminal.origin_interior``  ``0 ∈ int Xf`` (or the target): margin = distance to the boundary
+``terminal.input_admissible`` ``-K Xf ⊆ U``: margin ``min_j (d_j - max_{x∈Xf} -g_j'K x)``
+``terminal.invariance``     ``(A - BK) Xf (⊕ W) ⊆ Xf``
+``terminal.lyapunov_decrease`` ``Vf(A_K x) - Vf(x) <= -l(x, -Kx)`` on ``Xf``: with
+                            ``M = A_K'PA_K - P + Q + K'RK`` the condition is ``x'Mx <= 0`` on
+                            ``Xf``; margin ``-max_{x∈Xf} x'Mx`` found exactly by enumerating the
+                            faces of ``Xf`` (the maximum of a quadratic over a polytope is attained
+                            at a KKT point of some face); global test ``λ_max(M) <= 0`` reported too.
+
+Every failure carries a counterexample that is re-evaluated directly before it is reported.
+For tracking and offset-free use pass ``target=(x_s, u_s)``: the checks then concern the
+shifted set ``x_s + Xf`` and law ``u = u_s - K (x - x_s)``, and ``target.steady_state``
+checks ``x_s = A x_s + B u_s`` (without it the shift is meaningless).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from polyset import Polytope, Tolerance, lp
+from polyset.polytope import as_matrix
+from polyset.tolerance import resolve
+
+from .lqr import undetectable_unstable_modes
+from .results import CheckResult, make_check
+from .system import LinearSystem
+
+
+# ----------------------------------------------------------------------------- helpers
+def _row_margin(D, rhs, S: Polytope, tol: Tolerance):
+    """``min_j (rhs_j - max_{x∈S} D_j x)`` and the maximizer of the worst row."""
+    A, b, Ae, be = S._raw_h()
+    best, arg, status = np.inf, None, "optimal"
+    for d, r in zip(D, rhs):
+        res = lp.maximize(d, A, b, Ae, be, tol)
+        if res.status == lp.UNBOUNDED:
+            return -np.inf, None, "unbounded"
+        if res.status != lp.OPTIMAL:
+            return np.nan, None, res.status
+        if r - res.value < best:
+            best, arg = r - res.value, res.x
+    return float(best), arg, status
+
+
+def _rows(P: Polytope):
+    A, b, Ae, be = P._minimal()
+    return np.vstack([A, Ae, -Ae]), np.r_[b, be, -be]
+
+
+def _faces(S: Polytope, tol: Tolerance):
+    """Every non-empty face of a bounded ``S`` as a tuple of vertex indices (incl. ``S``)."""
+    V = S.vertices
+    A, b = S.A, S.b
+    inc = np.abs(V @ A.T - b) <= tol.bound(b)  # vertex x facet incidence
+    facets = {frozenset(np.flatnonzero(inc[:, j]).tolist()) for j in range(len(b))}
+    faces = set(facets)
+    frontier = set(facets)
+    while frontier:
+        new = set()
+        for F in frontier:
+            for G in facets:
+                H = F & G
+                if H and H not in faces:
+                    new.add(H)
+        faces |= new
+        frontier = new
+    faces.add(frozenset(range(len(V))))
+    return V, [tuple(sorted(F)) for F in faces]
+
+
+def max_quadratic_on_polytope(M, S: Polytope, tol: Tolerance | None = None):
+    """``max_{x∈S} x'Mx`` exactly for bounded ``S`` (any symmetric ``M``), and a maximizer.
+
+    Enumerates the faces of ``S``: on a face ``F`` with affine hull ``v0 + span(N)`` a maximizer
+    in the relative interior is a stationary point of ``z -> (v0 + Nz)'M(v0 + Nz)`` with
+    ``N'MN ⪯ 0``; vertices are the 0-dimensional faces. The global maximum is the best
+    candidate that lies in ``S``.
+    """
+    tol = resolve(tol)
+    M = (M + M.T) / 2
+    V, faces = _faces(S, tol)
+    vals = np.einsum("ij,jk,ik->i", V, M, V)
+    best = int(np.argmax(vals))
+    best_val, best_x = float(vals[best]), V[best]
+    for F in faces:
+        if len(F) < 2:
+            continue
+        P = V[list(F)]
+        v0 = P[0]
+        D = P[1:] - v0
+        u, s, vt = np.linalg.svd(D, full_matrices=False)
+        rank = int(np.sum(s > 1e-9 * max(1.0, s[0])))
+        if rank == 0:
+            continue
+        N = vt[:rank].T
+        Hf = N.T @ M @ N
+        if np.max(np.linalg.eigvalsh(Hf)) > 1e-12 * max(1.0, np.max(np.abs(Hf))):
+            continue  # not concave on the face: its maximum lies on a lower face
+        g = N.T @ M @ v0
+        z, *_ = np.linalg.lstsq(Hf, -g, rcond=None)
+        if np.linalg.norm(Hf @ z + g) > 1e-9 * max(1.0, np.linalg.norm(g)):
+            continue  # no stationary point: maximum on the relative boundary
+        x = v0 + N @ z
+        if S.contains(x):
+            val = float(x @ M @ x)
+            if val > best_val:
+                best_val, best_x = val, x
+    return best_val, best_x
+
+
+# ----------------------------------------------------------------------------- the certificate
+def check_terminal_ingredients(
+    system: LinearSystem,
+    Q,
+    R,
+    K,
+    P,
+    Xf: Polytope,
+    *,
+    target: tuple | None = None,
+    tol: Tolerance | None = None,
+    name: str | None = None,
+) -> list[CheckResult]:
+    """Check every standing assumption (see module docstring); one record per condition."""
+    tol = resolve(tol if tol is not None else Xf.tol)
+    sub = name or system.name
+    n, m = system.n, system.m
+    Q = as_matrix(np.atleast_2d(Q), "Q", rows=n, cols=n)
+    R = as_matrix(np.atleast_2d(R), "R", rows=m, cols=m)
+    K = as_matrix(np.atleast_2d(K), "K", rows=m, cols=n)
+    P = as_matrix(np.atleast_2d(P), "P", rows=n, cols=n)
+    A, B = system.A, system.B
+    AK = A - B @ K
+    eps = float(tol.absolute)
+    out: list[CheckResult] = []
+
+    # 1. stage cost
+    wq, Vq = np.linalg.eigh((Q + Q.T) / 2)
+    out.append(make_check("stage_cost.Q_psd", sub, wq[0], eps,
+                          statement="Q is positive semidefinite",
+                          counterexample={"x": Vq[:, 0]}, eigenvalues=wq))
+    wr, Vr = np.linalg.eigh((R + R.T) / 2)
+    r_margin = wr[0] - eps  # strict: must exceed the tolerance
+    out.append(make_check("stage_cost.R_pd", sub, r_margin, 0.0,
+                          statement="R is positive definite (smallest eigenvalue > tolerance)",
+                          counterexample={"u": Vr[:, 0]}, eigenvalues=wr))
+    undetect = undetectable_unstable_modes(A, Q)
+    out.append(make_check(
+        "stage_cost.Q_pd", sub, wq[0] - eps, 0.0,
+        statement="Q ≻ 0: l(x, u) >= c |x|^2 (positive definite in x)",
+        counterexample={"x": Vq[:, 0], "stage_cost_at_u0": float(Vq[:, 0] @ Q @ Vq[:, 0])},
+        note=("if this fails, stability rests on detectability of (A, Q^1/2) "
+              "(Rawlings-Mayne-Diehl 2017, Sec. 2.7 / Grimm et al., IEEE TAC 2005)")))
+    out.append(make_check(
+        "stage_cost.detectable", sub, 0.0 if not undetect else -1.0, 0.0,
+        statement="(A, Q^1/2) is detectable (needed when Q is only PSD)",
+        counterexample={"unstable_unobservable_modes_abs": [abs(z) for z in undetect]}
+        if undetect else None, undetectable_modes=[str(z) for z in undetect]))
+
+    xs = np.zeros(n) if target is None else np.asarray(target[0], float)
+    us = np.zeros(m) if target is None else np.asarray(target[1], float)
+    if target is not None:
+        resid = A @ xs + B @ us - xs
+        r_norm = float(np.linalg.norm(resid))
+        out.append(make_check("target.steady_state", sub, -r_norm, float(tol.bound(np.max(np.abs(xs)))),
+                              statement="x_s = A x_s + B u_s (the target is an equilibrium)",
+                              counterexample={"x_s": xs, "u_s": us, "residual": resid}))
+    Xs = Xf.translate(xs)
+
+    # 2. Xf (+ x_s) inside X, and the target in its interior
+    HX, hX = _rows(system.X)
+    mX, x_bad, st = _row_margin(HX, hX, Xs, tol)
+    confirmed = x_bad is not None and not system.X.contains(x_bad)
+    out.append(make_check("terminal.set_in_X", sub, mX, float(tol.bound(np.max(np.abs(hX), initial=1))),
+                          statement="Xf ⊆ X" if target is None else "x_s + Xf ⊆ X",
+                          counterexample={"x": x_bad} if x_bad is not None else None,
+                          confirmed=confirmed, lp_status=st))
+    HF, hF = _rows(Xf)
+    dist = float(np.min(hF)) if len(hF) else np.inf
+    out.append(make_check("terminal.origin_interior", sub, dist - eps, 0.0,
+                          statement="the origin (target) lies in the interior of Xf",
+                          counterexample={"x": xs}))
+
+    # 3. input admissibility of the local law
+    HU, hU = _rows(system.U)
+    D = -(HU @ K)
+    rhs = hU - HU @ us
+    mU, xu, st = _row_margin(D, rhs, Xf, tol)
+    confirmed = xu is not None and not system.U.contains(us - K @ xu)
+    out.append(make_check(
+        "terminal.input_admissible", sub, mU, float(tol.bound(np.max(np.abs(hU), initial=1))),
+        statement="-K Xf ⊆ U" if target is None else "u_s - K Xf ⊆ U",
+        counterexample=({"x": xu + xs, "u": us - K @ xu} if xu is not None else None),
+        confirmed=confirmed, lp_status=st))
+
+    # 4. invariance
+    shrink = system.W.support(HF) if system.W is not None else np.zeros(len(hF))
+    mI, xi, st = _row_margin(HF @ AK, hF - shrink, Xf, tol)
+    if xi is not None:
+        x_next = AK @ xi
+        confirmed = not Xf.contains(x_next) if system.W is None else True
+    else:
+        x_next, confirmed = None, None
+    out.append(make_check(
+        "terminal.invariance", sub, mI, float(tol.bound(np.max(np.abs(hF), initial=1))),
+        statement="(A - BK) Xf ⊆ Xf" + (" ⊖ W" if system.W is not None else ""),
+        counterexample=({"x": xi + xs, "x_next": x_next + xs} if xi is not None else None),
+        confirmed=confirmed, lp_status=st))
+
+    # 5. Lyapunov decrease
+    Mdec = AK.T @ P @ AK - P + Q + K.T @ R @ K
+    Mdec = (Mdec + Mdec.T) / 2
+    lam_max = float(np.max(np.linalg.eigvalsh(Mdec)))
+    scale = float(max(1.0, np.max(np.abs(P)), np.max(np.abs(Q))))
+    ltol = float(tol.bound(scale))
+    if lam_max <= ltol:
+        out.append(make_check("terminal.lyapunov_decrease", sub, -lam_max, ltol,
+                              statement="Vf(A_K x) - Vf(x) <= -l(x, -Kx) for all x (global LMI)",
+                              method="global matrix inequality", lambda_max=lam_max))
+    elif Xf.is_bounded:
+        val, xw = max_quadratic_on_polytope(Mdec, Xf, tol)
+        lhs = float(xw @ (AK.T @ P @ AK - P) @ xw)
+        stage = float(xw @ Q @ xw + (K @ xw) @ R @ (K @ xw))
+        confirmed = lhs + stage > ltol
+        out.append(make_check(
+            "terminal.lyapunov_decrease", sub, -val, ltol,
+            statement="Vf(A_K x) - Vf(x) <= -l(x, -Kx) for all x in Xf",
+            method="exact maximum over the faces of Xf", lambda_max=lam_max,
+            counterexample={"x": xw + xs, "Vf_decrease": lhs, "stage_cost": stage},
+            confirmed=confirmed))
+    else:
+        out.append(CheckResult("terminal.lyapunov_decrease", sub, "inconclusive", -lam_max, ltol,
+                               None, {"reason": "the global test fails and Xf is unbounded"}))
+    return out
+
+
+def admissible_target_set(system: LinearSystem, K, Xf: Polytope) -> Polytope:
+    """Targets ``(x_s, u_s)`` for which the shifted ingredients stay admissible:
+
+    ``{(x_s, u_s) : x_s = A x_s + B u_s, x_s + Xf ⊆ X, u_s - K Xf ⊆ U}``
+    ``= {(x_s, u_s) : (A - I) x_s + B u_s = 0, x_s ∈ X ⊖ Xf, u_s ∈ U ⊖ (-K Xf)}``
+    as a polytope in ``R^{n+m}``.
+    """
+    K = as_matrix(np.atleast_2d(K), "K", rows=system.m, cols=system.n)
+    n, m = system.n, system.m
+    Xs = system.X - Xf
+    Us = system.U - Xf.affine_map(-K)
+    SX = Xs.cartesian_product(Us)
+    A1, b1, E1, e1 = SX._raw_h()
+    Eq = np.hstack([system.A - np.eye(n), system.B])
+    return Polytope(A1, b1, np.vstack([E1, Eq]), np.r_[e1, np.zeros(n)], tol=Xf.tol)
