@@ -1,0 +1,266 @@
+"""Linear MPC for one subsystem: regulator, tracking and offset-free forms.
+
+Regulator (Borrelli-Bemporad-Morari 2017, ch. 12)::
+
+    V_N(x) = min  Σ_{k<N} x_k'Q x_k + u_k'R u_k + x_N' P_f x_N
+             s.t. x_0 = x, x_{k+1} = A x_k + B u_k, x_k ∈ X, u_k ∈ U, x_N ∈ Xf
+
+with ``P_f = Q`` ("seed", the report's choice) or the DARE solution ``P`` ("textbook"), and
+``Xf`` the LQR maximal invariant set unless given. Tracking uses deviation variables around a
+steady-state target ``(x_s, u_s)`` and the shifted terminal set ``x_s + Xf``. The offset-free
+controller adds an integrating input disturbance, an observer and a disturbance-aware target.
+
+Every controller implements :class:`mpcverify.protocol.Controller`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import place_poles
+
+from mpcverify.lqr import lqr
+from mpcverify.protocol import ControlResult
+from mpcverify.sets import horizon_constraints, lqr_terminal_set
+from mpcverify.system import LinearSystem
+from polyset import Polytope
+
+from .qp import CondensedQP
+
+
+def prediction_matrices(A, B, N):
+    """``Φ`` (``(N+1)n x n``) and ``Γ`` (``(N+1)n x Nm``) with ``X = Φ x0 + Γ U``."""
+    n, m = B.shape
+    Phi = np.zeros(((N + 1) * n, n))
+    Gam = np.zeros(((N + 1) * n, N * m))
+    Ak = np.eye(n)
+    for k in range(N + 1):
+        Phi[k * n:(k + 1) * n] = Ak
+        for j in range(k):
+            Gam[k * n:(k + 1) * n, j * m:(j + 1) * m] = np.linalg.matrix_power(A, k - 1 - j) @ B
+        Ak = A @ Ak
+    return Phi, Gam
+
+
+class LinearMPC:
+    """MPC on ``system`` with horizon ``N`` (see module docstring).
+
+    ``terminal_cost``: ``"seed"`` (``P_f = Q``), ``"textbook"`` (DARE ``P``) or a matrix.
+    ``terminal_set``: ``"lqr"`` (O∞ of the LQR law), ``None`` (no terminal constraint) or a
+    :class:`Polytope`. ``shift_terminal_set``: tracking constraint ``x_N ∈ x_s + Xf`` (True)
+    or ``x_N ∈ Xf`` (False).
+    """
+
+    def __init__(self, system: LinearSystem, Q, R, N: int, *, terminal_cost="textbook",
+                 terminal_set="lqr", shift_terminal_set: bool = True, name: str | None = None):
+        self.system = system
+        self.name = name or system.name
+        self.N = int(N)
+        n, m = system.n, system.m
+        self.Q = np.atleast_2d(np.asarray(Q, float))
+        self.R = np.atleast_2d(np.asarray(R, float))
+        self.K, self.P_lqr = lqr(system.A, system.B, self.Q, self.R)
+        if isinstance(terminal_cost, str):
+            self.P = {"seed": self.Q, "textbook": self.P_lqr}[terminal_cost]
+        else:
+            self.P = np.atleast_2d(np.asarray(terminal_cost, float))
+        self.terminal_result = None
+        if isinstance(terminal_set, str) and terminal_set == "lqr":
+            self.terminal_result = lqr_terminal_set(system, self.K)
+            self.Xf = self.terminal_result.set
+        else:
+            self.Xf = terminal_set
+        self.shift = shift_terminal_set
+        Phi, Gam = prediction_matrices(system.A, system.B, self.N)
+        self.Phi, self.Gam = Phi, Gam
+        Qbar = np.kron(np.eye(self.N + 1), self.Q)
+        Qbar[-n:, -n:] = self.P
+        Rbar = np.kron(np.eye(self.N), self.R)
+        self.Qbar, self.Rbar = Qbar, Rbar
+        self.H = 2 * (Gam.T @ Qbar @ Gam + Rbar)
+        self.F = 2 * Gam.T @ Qbar @ Phi
+        self._qp_cache: dict = {}
+        self._qp = self._build_qp(np.zeros(n))
+
+    def _build_qp(self, xs):
+        key = tuple(np.round(xs, 12)) if self.shift else ()
+        if key in self._qp_cache:
+            return self._qp_cache[key]
+        n = self.system.n
+        T = self.Xf if self.Xf is not None else Polytope.full_space(n)
+        if self.shift and self.Xf is not None and np.any(xs):
+            T = self.Xf.translate(xs)
+        G, E, w = horizon_constraints(self.system, T, self.N)
+        qp = CondensedQP(self.H, G, w, E)
+        if len(self._qp_cache) < 64:
+            self._qp_cache[key] = qp
+        return qp
+
+    def solve(self, x, reference=None) -> ControlResult:
+        """One MPC step from state ``x``; ``reference`` is a target ``(x_s, u_s)`` or None."""
+        n, m, N = self.system.n, self.system.m, self.N
+        x = np.asarray(x, float).ravel()
+        if reference is None:
+            xs, us = np.zeros(n), np.zeros(m)
+        else:
+            xs, us = (np.asarray(v, float).ravel() for v in reference)
+        qp = self._qp if (reference is None or not self.shift) else self._build_qp(xs)
+        Xs = np.tile(xs, N + 1)
+        Us = np.tile(us, N)
+        f = self.F @ x - 2 * self.Gam.T @ self.Qbar @ Xs - 2 * self.Rbar @ Us
+        U, val, status, dt = qp.solve(x, f)
+        if U is None:
+            return ControlResult(None, False, status, solve_time=dt)
+        Xp = (self.Phi @ x + self.Gam @ U).reshape(N + 1, n)
+        Up = U.reshape(N, m)
+        const = float((self.Phi @ x - Xs) @ self.Qbar @ (self.Phi @ x - Xs) + Us @ self.Rbar @ Us)
+        value = val + const
+        return ControlResult(Up[0].copy(), True, status, value, Xp, Up, dt)
+
+    def stage_cost(self, x, u, reference=None) -> float:
+        if reference is None:
+            return float(x @ self.Q @ x + u @ self.R @ u)
+        xs, us = reference
+        dx, du = x - xs, u - us
+        return float(dx @ self.Q @ dx + du @ self.R @ du)
+
+
+def steady_state_target(system: LinearSystem, C, r, d=None, Rs=None, Qs=None):
+    """Target ``(x_s, u_s)`` for output reference ``r`` (and input disturbance ``d``).
+
+    First the minimum-norm input problem ``min u_s'R_s u_s`` s.t. ``(I - A) x_s - B u_s = B d``,
+    ``C x_s = r``, ``x_s ∈ X``, ``u_s ∈ U``. If it is infeasible, the closest admissible
+    steady state ``min (C x_s - r)'Q_s (C x_s - r)`` s.t. the same without ``C x_s = r``.
+    Returns ``(x_s, u_s, exact)``; ``exact`` is False for the closest-admissible fallback.
+    Both problems are solved by DAQP (equalities as two-sided rows) and verified.
+    """
+    import daqp
+
+    n, m = system.n, system.m
+    C = np.atleast_2d(np.asarray(C, float))
+    r = np.atleast_1d(np.asarray(r, float))
+    d = np.zeros(m) if d is None else np.atleast_1d(np.asarray(d, float))
+    Rs = np.eye(m) if Rs is None else np.atleast_2d(Rs)
+    Qs = np.eye(len(r)) if Qs is None else np.atleast_2d(Qs)
+    HX, hX = system.X.A, system.X.b
+    HU, hU = system.U.A, system.U.b
+    Ain = np.vstack([np.c_[HX, np.zeros((len(hX), m))], np.c_[np.zeros((len(hU), n)), HU]])
+    bin_ = np.r_[hX, hU]
+    Aeq_ss = np.c_[np.eye(n) - system.A, -system.B]
+    beq_ss = system.B @ d
+    reg = 1e-9 * np.eye(n + m)
+    for exact in (True, False):
+        if exact:
+            Aeq = np.vstack([Aeq_ss, np.c_[C, np.zeros((len(r), m))]])
+            beq = np.r_[beq_ss, r]
+            H = np.zeros((n + m, n + m))
+            H[n:, n:] = 2 * Rs
+            f = np.zeros(n + m)
+        else:
+            Aeq, beq = Aeq_ss, beq_ss
+            H = np.zeros((n + m, n + m))
+            H[:n, :n] = 2 * C.T @ Qs @ C
+            H[n:, n:] = 2e-6 * Rs
+            f = np.r_[-2 * C.T @ Qs @ r, np.zeros(m)]
+        A_all = np.vstack([Ain, Aeq])
+        up = np.r_[bin_, beq]
+        lo = np.r_[np.full(len(bin_), -1e30), beq]
+        sense = np.r_[np.zeros(len(bin_), np.int32), np.full(len(beq), 5, np.int32)].astype(np.int32)
+        z, _, flag, _ = daqp.solve(np.ascontiguousarray(H + reg), f, np.ascontiguousarray(A_all),
+                                   up, lo, sense)
+        if flag == 1:
+            z = np.asarray(z)
+            ok = (np.all(Ain @ z <= bin_ + 1e-7) and np.allclose(Aeq @ z, beq, atol=1e-7))
+            if ok:
+                return z[:n], z[n:], exact
+    raise RuntimeError("no admissible steady state exists for this system")
+
+
+class TrackingMPC:
+    """Tracking MPC: target by :func:`steady_state_target`, then :class:`LinearMPC` around it."""
+
+    def __init__(self, system: LinearSystem, Q, R, N: int, output: int, **kwargs):
+        self.mpc = LinearMPC(system, Q, R, N, **kwargs)
+        self.system = system
+        self.C = np.eye(system.n)[[output]]
+        self.name = self.mpc.name
+
+    def target(self, r, d=None):
+        return steady_state_target(self.system, self.C, [r], d)
+
+    def solve(self, x, reference=None) -> ControlResult:
+        r = 0.0 if reference is None else float(np.ravel(reference)[0])
+        xs, us, exact = self.target(r)
+        res = self.mpc.solve(x, (xs, us))
+        res.info.update({"x_s": xs, "u_s": us, "target_exact": exact})
+        return res
+
+
+class OffsetFreeMPC:
+    """Offset-free tracking with an integrating input disturbance ``x+ = A x + B (u + d)``.
+
+    Observer (augmented state ``[x̂; d̂]``, measurement ``y = C x``)::
+
+        [x̂; d̂]+ = [[A, B], [0, I]] [x̂; d̂] + [B; 0] u + L (C x̂ - y)
+
+    with ``L`` placing the eigenvalues of ``A_aug + L C_aug`` at ``poles`` (checked after
+    placement and reported in :attr:`observer_eigenvalues`). The target uses ``d̂``.
+    """
+
+    def __init__(self, system: LinearSystem, Q, R, N: int, output: int, poles=(0.1, 0.2, 0.3),
+                 **kwargs):
+        self.tracking = TrackingMPC(system, Q, R, N, output, **kwargs)
+        self.system = system
+        n, m = system.n, system.m
+        self.C = np.eye(n)[[output]]
+        self.Aa = np.block([[system.A, system.B], [np.zeros((m, n)), np.eye(m)]])
+        self.Ba = np.r_[system.B, np.zeros((m, m))]
+        self.Ca = np.c_[self.C, np.zeros((1, m))]
+        placed = place_poles(self.Aa.T, -self.Ca.T, np.asarray(poles, float))
+        self.L = placed.gain_matrix.T
+        self.observer_eigenvalues = np.sort(np.linalg.eigvals(self.Aa + self.L @ self.Ca).real)
+        self.requested_poles = np.sort(np.asarray(poles, float))
+        self.reset()
+        self.name = system.name
+
+    def reset(self, x_hat=None, d_hat=None):
+        n, m = self.system.n, self.system.m
+        self.z = np.r_[np.zeros(n) if x_hat is None else x_hat, np.zeros(m) if d_hat is None else d_hat]
+
+    def observe(self, y, u):
+        """Advance the observer with measurement ``y`` and applied input ``u``."""
+        self.z = self.Aa @ self.z + self.Ba @ np.atleast_1d(u) + self.L @ (self.Ca @ self.z - np.atleast_1d(y))
+
+    def solve(self, x=None, reference=None) -> ControlResult:
+        """Control from the current estimate (``x`` is ignored: the estimate is used)."""
+        n = self.system.n
+        xh, dh = self.z[:n], self.z[n:]
+        r = 0.0 if reference is None else float(np.ravel(reference)[0])
+        xs, us, exact = self.tracking.target(r, dh)
+        mpc = self.tracking.mpc
+        # Prediction with the disturbance: x+ = A x + B (u + d̂): shift input by d̂.
+        res = self._solve_with_disturbance(xh, xs, us, dh)
+        res.info.update({"x_hat": xh.copy(), "d_hat": dh.copy(), "x_s": xs, "u_s": us})
+        return res
+
+    def _solve_with_disturbance(self, xh, xs, us, dh) -> ControlResult:
+        """MPC on ``x+ = A x + B (u + d̂)``: substitute ``ũ = u + d̂`` (then ``ũ ∈ U + d̂``)."""
+        mpc = self.tracking.mpc
+        sys_d = self.system.with_sets(U=self.system.U.translate(dh))
+        if not hasattr(self, "_mpc_cache"):
+            self._mpc_cache = {}
+        key = tuple(np.round(dh, 6))
+        if key not in self._mpc_cache:
+            if len(self._mpc_cache) > 256:
+                self._mpc_cache.clear()
+            inner = LinearMPC.__new__(LinearMPC)
+            inner.__dict__.update(mpc.__dict__)
+            inner.system = sys_d
+            inner._qp_cache = {}
+            inner._qp = inner._build_qp(np.zeros(self.system.n))
+            self._mpc_cache[key] = inner
+        inner = self._mpc_cache[key]
+        res = inner.solve(xh, (xs, us + dh))
+        if res.feasible:
+            res.u = res.u - dh
+            res.u_pred = res.u_pred - dh
+        return res

@@ -1,0 +1,40 @@
+"""The controller protocol: what a campaign needs from any controller, linear or not.
+
+A controller has ``solve(x, reference=None) -> ControlResult``. The campaign owns the plant and
+the checks; the controller owns its solver and reports honestly whether it solved.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass
+class ControlResult:
+    """Outcome of one controller call.
+
+    ``u``        input to apply (``None`` when not ``feasible``: a failed solve is never an input)
+    ``feasible`` whether the problem was solved to the controller's standard
+    ``status``   the solver's own status word
+    ``value``    optimal value ``V_N(x)`` (``nan`` if not solved)
+    ``x_pred``, ``u_pred``  predicted trajectory (``N+1 x n``, ``N x m``)
+    """
+
+    u: np.ndarray | None
+    feasible: bool
+    status: str
+    value: float = float("nan")
+    x_pred: np.ndarray | None = None
+    u_pred: np.ndarray | None = None
+    solve_time: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Anything with ``solve(x, reference=None) -> ControlResult``."""
+
+    def solve(self, x, reference=None) -> ControlResult: ...
