@@ -55,7 +55,7 @@ class LinearMPC:
         self.system = system
         self.name = name or system.name
         self.N = int(N)
-        n, m = system.n, system.m
+        n = system.n
         self.Q = np.atleast_2d(np.asarray(Q, float))
         self.R = np.atleast_2d(np.asarray(R, float))
         self.K, self.P_lqr = lqr(system.A, system.B, self.Q, self.R)
@@ -228,7 +228,8 @@ class OffsetFreeMPC:
 
     def observe(self, y, u):
         """Advance the observer with measurement ``y`` and applied input ``u``."""
-        self.z = self.Aa @ self.z + self.Ba @ np.atleast_1d(u) + self.L @ (self.Ca @ self.z - np.atleast_1d(y))
+        innovation = self.Ca @ self.z - np.atleast_1d(y)
+        self.z = self.Aa @ self.z + self.Ba @ np.atleast_1d(u) + self.L @ innovation
 
     def solve(self, x=None, reference=None) -> ControlResult:
         """Control from the current estimate (``x`` is ignored: the estimate is used)."""
@@ -236,7 +237,6 @@ class OffsetFreeMPC:
         xh, dh = self.z[:n], self.z[n:]
         r = 0.0 if reference is None else float(np.ravel(reference)[0])
         xs, us, exact = self.tracking.target(r, dh)
-        mpc = self.tracking.mpc
         # Prediction with the disturbance: x+ = A x + B (u + d̂): shift input by d̂.
         res = self._solve_with_disturbance(xh, xs, us, dh)
         res.info.update({"x_hat": xh.copy(), "d_hat": dh.copy(), "x_s": xs, "u_s": us})

@@ -257,7 +257,7 @@ def admissible_target_set(system: LinearSystem, K, Xf: Polytope) -> Polytope:
     as a polytope in ``R^{n+m}``.
     """
     K = as_matrix(np.atleast_2d(K), "K", rows=system.m, cols=system.n)
-    n, m = system.n, system.m
+    n = system.n
     Xs = system.X - Xf
     Us = system.U - Xf.affine_map(-K)
     SX = Xs.cartesian_product(Us)

@@ -1,0 +1,290 @@
+"""Sampled closed-loop verification campaigns.
+
+A campaign runs the real controller (its solver, its tolerances) in closed loop from many
+initial states and checks at every step ``k``:
+
+``recursive_feasibility``  the controller's problem is solved (status reported)
+``state_constraints``      ``x_k ∈ X`` (tolerance policy of ``X``)
+``input_constraints``      ``u_k ∈ U``
+``lyapunov_decrease``      ``V(x_{k+1}) - V(x_k) <= -l(x_k, u_k) + tol``  (``V`` = optimal value)
+``value_decrease``         ``V(x_{k+1}) <= V(x_k) + tol`` (the weaker plain decrease)
+``convergence``            ``|x_T - x_target|_∞ <= conv_tol`` at the end
+
+Failure rates come with a one-sided 95 % Clopper–Pearson upper bound (0 failures in ``n``
+trials: about ``3/n``). Each trajectory depends only on its initial state, so campaigns give
+identical results however they are chunked and wherever chunks run (a local process pool by
+default, a dask cluster with ``scheduler=``). Every failure is a counterexample
+``{initial_state, step, state, quantity, value}`` replayable with :func:`replay`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.stats import beta
+
+from polyset import Polytope
+
+from .results import CheckResult, make_check
+
+CHECKS = ("recursive_feasibility", "state_constraints", "input_constraints",
+          "lyapunov_decrease", "value_decrease", "convergence")
+
+
+def clopper_pearson_upper(failures: int, trials: int, confidence: float = 0.95) -> float:
+    """One-sided upper confidence bound on a failure probability."""
+    if trials <= 0:
+        return 1.0
+    if failures >= trials:
+        return 1.0
+    return float(beta.ppf(confidence, failures + 1, trials - failures))
+
+
+@dataclass
+class Plant:
+    """``step(x, u) -> x+``; for a linear model use :func:`linear_plant`."""
+
+    step: Callable
+    name: str = "plant"
+
+
+def linear_plant(system) -> Plant:
+    A, B = system.A, system.B
+    return Plant(lambda x, u: A @ x + B @ u, f"linear({system.name})")
+
+
+@dataclass
+class CampaignSpec:
+    """Everything a worker needs (picklable). ``make_controller`` builds the controller in
+    the worker (solvers are not picklable); ``make_plant`` likewise."""
+
+    make_controller: Callable
+    make_plant: Callable
+    X: Polytope
+    U: Polytope
+    steps: int = 50
+    lyapunov_tol: float = 1e-6
+    convergence_tol: float = 1e-2
+    target: Any = None           # (x_s, u_s) or None for the origin
+    reference: Any = None        # passed to controller.solve
+    name: str = "campaign"
+    check_lyapunov: bool = True
+
+
+def _run_trajectory(ctrl, plant, spec: CampaignSpec, x0):
+    """One closed loop; returns (counts dict, failures list, worst margins, steps run)."""
+    X, U = spec.X, spec.U
+    xs = np.zeros(len(x0)) if spec.target is None else np.asarray(spec.target[0], float)
+    us = None if spec.target is None else np.asarray(spec.target[1], float)
+    fails: list[dict] = []
+    worst = {c: math.inf for c in CHECKS}
+    x = np.asarray(x0, float)
+    res = ctrl.solve(x, spec.reference)
+    steps = 0
+    failed = set()
+    for k in range(spec.steps):
+        if not res.feasible:
+            fails.append({"check": "recursive_feasibility", "initial_state": x0, "step": k,
+                          "state": x, "quantity": "solver status", "value": res.status})
+            failed.add("recursive_feasibility")
+            break
+        u = np.asarray(res.u, float)
+        sm = float(np.min(X.b - X.A @ x)) if X.n_constraints else math.inf
+        um = float(np.min(U.b - U.A @ u)) if U.n_constraints else math.inf
+        worst["state_constraints"] = min(worst["state_constraints"], sm)
+        worst["input_constraints"] = min(worst["input_constraints"], um)
+        if not X.contains(x) and "state_constraints" not in failed:
+            failed.add("state_constraints")
+            fails.append({"check": "state_constraints", "initial_state": x0, "step": k,
+                          "state": x, "quantity": "min slack of X", "value": sm})
+        if not U.contains(u) and "input_constraints" not in failed:
+            failed.add("input_constraints")
+            fails.append({"check": "input_constraints", "initial_state": x0, "step": k,
+                          "state": x, "input": u, "quantity": "min slack of U", "value": um})
+        x_next = np.asarray(plant.step(x, u), float)
+        nxt = ctrl.solve(x_next, spec.reference)
+        steps += 1
+        if spec.check_lyapunov and nxt.feasible and np.isfinite(res.value):
+            ell = ctrl.stage_cost(x, u, None if us is None else (xs, us)) if hasattr(ctrl, "stage_cost") else 0.0
+            dec = nxt.value - res.value + ell
+            scale = max(1.0, abs(res.value))
+            margin = -dec / scale
+            worst["lyapunov_decrease"] = min(worst["lyapunov_decrease"], margin)
+            if dec > spec.lyapunov_tol * scale and "lyapunov_decrease" not in failed:
+                failed.add("lyapunov_decrease")
+                fails.append({"check": "lyapunov_decrease", "initial_state": x0, "step": k,
+                              "state": x, "quantity": "V(x+) - V(x) + l(x,u)", "value": dec,
+                              "V": res.value, "V_next": nxt.value, "stage_cost": ell})
+            pd = (nxt.value - res.value) / scale
+            worst["value_decrease"] = min(worst["value_decrease"], -pd)
+            if pd > spec.lyapunov_tol and "value_decrease" not in failed:
+                failed.add("value_decrease")
+                fails.append({"check": "value_decrease", "initial_state": x0, "step": k,
+                              "state": x, "quantity": "V(x+) - V(x)", "value": nxt.value - res.value})
+        x, res = x_next, nxt
+    if "recursive_feasibility" not in failed:
+        dist = float(np.max(np.abs(x - xs)))
+        worst["convergence"] = spec.convergence_tol - dist
+        if dist > spec.convergence_tol:
+            failed.add("convergence")
+            fails.append({"check": "convergence", "initial_state": x0, "step": steps,
+                          "state": x, "quantity": "|x_T - x_s|_inf", "value": dist})
+    return failed, fails, worst, steps
+
+
+def _run_chunk(spec: CampaignSpec, X0: np.ndarray):
+    ctrl = spec.make_controller()
+    plant = spec.make_plant()
+    counts = {c: 0 for c in CHECKS}
+    worst = {c: math.inf for c in CHECKS}
+    failures: list[dict] = []
+    steps = 0
+    for x0 in X0:
+        failed, fails, w, s = _run_trajectory(ctrl, plant, spec, x0)
+        for c in failed:
+            counts[c] += 1
+        for c in CHECKS:
+            worst[c] = min(worst[c], w[c])
+        failures.extend(fails)
+        steps += s
+    return counts, worst, failures, steps
+
+
+@dataclass
+class CampaignResult:
+    name: str
+    trajectories: int
+    steps: int
+    failures: dict
+    worst_margins: dict
+    counterexamples: list
+    seconds: float
+    settings: dict = field(default_factory=dict)
+
+    def rate(self, check: str) -> float:
+        return self.failures[check] / max(self.trajectories, 1)
+
+    def upper_bound(self, check: str) -> float:
+        return clopper_pearson_upper(self.failures[check], self.trajectories)
+
+    def checks(self, subsystem: str | None = None) -> list[CheckResult]:
+        """One :class:`CheckResult` per campaign criterion (margin = minus the failure count)."""
+        out = []
+        for c in CHECKS:
+            if c in self.settings.get("skip", ()):
+                continue
+            cex = next((f for f in self.counterexamples if f["check"] == c), None)
+            out.append(make_check(
+                f"campaign.{c}", subsystem or self.name, -float(self.failures[c]), 0.0,
+                statement=f"{c.replace('_', ' ')} on every sampled trajectory",
+                counterexample=cex, trajectories=self.trajectories,
+                failure_rate=self.rate(c), upper_95=self.upper_bound(c),
+                worst_margin=self.worst_margins[c]))
+        return out
+
+    def to_dict(self) -> dict:
+        from .results import _plain
+
+        return _plain({"name": self.name, "trajectories": self.trajectories, "steps": self.steps,
+                       "failures": self.failures, "worst_margins": self.worst_margins,
+                       "upper_95": {c: self.upper_bound(c) for c in CHECKS},
+                       "counterexamples": self.counterexamples, "seconds": self.seconds,
+                       "settings": self.settings})
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CampaignResult:
+        from .results import _unplain
+
+        d = _unplain(d)
+        return cls(d["name"], d["trajectories"], d["steps"], d["failures"], d["worst_margins"],
+                   d["counterexamples"], d["seconds"], d.get("settings", {}))
+
+
+def run_campaign(spec: CampaignSpec, initial_states, *, workers: int = 1, chunk_size: int = 250,
+                 scheduler=None, progress: bool = False, max_counterexamples: int = 50) -> CampaignResult:
+    """Run ``spec`` from every initial state (rows). Deterministic in the inputs.
+
+    ``workers > 1`` uses a local process pool; ``scheduler`` (an address string or a
+    ``dask.distributed.Client``) sends chunks to a dask cluster instead.
+    """
+    X0 = np.atleast_2d(np.asarray(initial_states, float))
+    chunks = [X0[i:i + chunk_size] for i in range(0, len(X0), chunk_size)]
+    t0 = time.perf_counter()
+    if scheduler is not None:
+        from dask.distributed import Client
+
+        client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+        futures = client.map(_run_chunk, [spec] * len(chunks), chunks, pure=False)
+        results = client.gather(futures)
+        if not isinstance(scheduler, Client):
+            client.close()
+    elif workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            results = list(_progress(pool.map(_run_chunk, [spec] * len(chunks), chunks),
+                                     len(chunks), progress, spec.name))
+    else:
+        results = [_run_chunk(spec, c) for c in _progress(chunks, len(chunks), progress, spec.name)]
+    counts = {c: 0 for c in CHECKS}
+    worst = {c: math.inf for c in CHECKS}
+    cex: list[dict] = []
+    steps = 0
+    for cnt, w, f, s in results:
+        for c in CHECKS:
+            counts[c] += cnt[c]
+            worst[c] = min(worst[c], w[c])
+        cex.extend(f)
+        steps += s
+    cex = [_plain_cex(f) for f in cex[:max_counterexamples]]
+    settings = {"steps_per_trajectory": spec.steps, "lyapunov_tol": spec.lyapunov_tol,
+                "convergence_tol": spec.convergence_tol, "chunk_size": chunk_size,
+                "skip": [] if spec.check_lyapunov else ["lyapunov_decrease", "value_decrease"]}
+    return CampaignResult(spec.name, len(X0), steps, counts, worst, cex,
+                          time.perf_counter() - t0, settings)
+
+
+def _plain_cex(f: dict) -> dict:
+    return {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in f.items()}
+
+
+def _progress(it, total, enabled, desc):
+    if not enabled:
+        return it
+    from tqdm import tqdm
+
+    return tqdm(it, total=total, desc=desc, unit="chunk")
+
+
+def replay(spec: CampaignSpec, counterexample: dict):
+    """Re-run the trajectory of a counterexample; returns ``(failed_checks, failures)``."""
+    ctrl, plant = spec.make_controller(), spec.make_plant()
+    failed, fails, _, _ = _run_trajectory(ctrl, plant, spec, np.asarray(counterexample["initial_state"]))
+    return failed, fails
+
+
+def initial_states(S: Polytope, n: int, *, method: str = "uniform", seed: int = 0) -> np.ndarray:
+    """Start states from a set: ``uniform`` (hit-and-run), ``vertices``, ``facet_midpoints``,
+    or ``hard`` (vertices, then facet centroids, then uniform) — the boundary is where
+    campaigns find failures."""
+    if method == "uniform":
+        return S.sample(n, seed)
+    V = S.vertices
+    if method == "vertices":
+        return V[:n]
+    A, b = S.A, S.b
+    inc = np.abs(V @ A.T - b) <= S.tol.bound(b)
+    mids = np.array([V[inc[:, j]].mean(axis=0) for j in range(len(b)) if inc[:, j].any()])
+    if method == "facet_midpoints":
+        return mids[:n]
+    if method == "hard":
+        pts = np.vstack([V, mids])
+        rest = max(0, n - len(pts))
+        if rest:
+            pts = np.vstack([pts, S.sample(rest, seed)])
+        return pts[:n]
+    raise ValueError(f"unknown initial-state method {method!r}")
