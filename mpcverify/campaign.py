@@ -8,7 +8,8 @@ initial states and checks at every step ``k``:
 ``input_constraints``      ``u_k ∈ U``
 ``lyapunov_decrease``      ``V(x_{k+1}) - V(x_k) <= -l(x_k, u_k) + tol``  (``V`` = optimal value)
 ``value_decrease``         ``V(x_{k+1}) <= V(x_k) + tol`` (the weaker plain decrease)
-``convergence``            ``|x_T - x_target|_∞ <= conv_tol`` at the end
+``convergence``            ``|x_T - x_s|_∞ <= convergence_tol · max(|x_0 - x_s|_∞, convergence_floor)``
+                           at the end (default: a 90 % reduction within the steps run)
 
 Failure rates come with a one-sided 95 % Clopper–Pearson upper bound (0 failures in ``n``
 trials: about ``3/n``). Each trajectory depends only on its initial state, so campaigns give
@@ -70,7 +71,8 @@ class CampaignSpec:
     U: Polytope
     steps: int = 50
     lyapunov_tol: float = 1e-6
-    convergence_tol: float = 1e-2
+    convergence_tol: float = 0.1
+    convergence_floor: float = 1e-3
     target: Any = None           # (x_s, u_s) or None for the origin
     reference: Any = None        # passed to controller.solve
     name: str = "campaign"
@@ -111,7 +113,8 @@ def _run_trajectory(ctrl, plant, spec: CampaignSpec, x0):
         nxt = ctrl.solve(x_next, spec.reference)
         steps += 1
         if spec.check_lyapunov and nxt.feasible and np.isfinite(res.value):
-            ell = ctrl.stage_cost(x, u, None if us is None else (xs, us)) if hasattr(ctrl, "stage_cost") else 0.0
+            ref = None if us is None else (xs, us)
+            ell = ctrl.stage_cost(x, u, ref) if hasattr(ctrl, "stage_cost") else 0.0
             dec = nxt.value - res.value + ell
             scale = max(1.0, abs(res.value))
             margin = -dec / scale
@@ -130,8 +133,10 @@ def _run_trajectory(ctrl, plant, spec: CampaignSpec, x0):
         x, res = x_next, nxt
     if "recursive_feasibility" not in failed:
         dist = float(np.max(np.abs(x - xs)))
-        worst["convergence"] = spec.convergence_tol - dist
-        if dist > spec.convergence_tol:
+        allowed = spec.convergence_tol * max(float(np.max(np.abs(np.asarray(x0) - xs))),
+                                             spec.convergence_floor)
+        worst["convergence"] = allowed - dist
+        if dist > allowed:
             failed.add("convergence")
             fails.append({"check": "convergence", "initial_state": x0, "step": steps,
                           "state": x, "quantity": "|x_T - x_s|_inf", "value": dist})

@@ -35,9 +35,11 @@ def assert_invariant(S: Polytope, A_cl, W: Polytope | None = None, name: str = "
         pre = None
         if x is not None and W is None:
             pre = np.linalg.lstsq(A_cl, x, rcond=None)[0]
+        src = np.round(pre, 6).tolist() if pre is not None else "?"
+        dst = np.round(x, 6).tolist() if x is not None else "?"
         raise VerificationFailure(
-            f"{name} is not invariant: margin {margin:.4g}; the state {np.round(pre, 6).tolist() if pre is not None else '?'} "
-            f"in the set maps to {np.round(x, 6).tolist() if x is not None else '?'} outside it")
+            f"{name} is not invariant: margin {margin:.4g}; the state {src} in the set maps to "
+            f"{dst} outside it")
 
 
 def assert_terminal_ingredients(*args, **kwargs) -> None:

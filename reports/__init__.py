@@ -1,0 +1,1 @@
+"""reports: PDF reports of an analysis and the ``mpcverify`` command line."""
