@@ -110,10 +110,16 @@ class CheckResult:
         if self.details.get("reason"):
             text += f"\n  reason: {self.details['reason']}"
         if self.counterexample:
-            parts = ", ".join(f"{k} = {np.round(np.asarray(v, float), 6).tolist()}"
-                              for k, v in self.counterexample.items())
+            parts = ", ".join(f"{k} = {_short(v)}" for k, v in self.counterexample.items())
             text += f"\n  counterexample: {parts}"
         return text
+
+
+def _short(v) -> str:
+    try:
+        return str(np.round(np.asarray(v, float), 6).tolist())
+    except (TypeError, ValueError):
+        return str(v)
 
 
 def verdict_from_margin(margin: float, tolerance: float, violation_confirmed: bool | None = True,

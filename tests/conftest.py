@@ -20,7 +20,6 @@ settings.register_profile(
 settings.register_profile(
     "deep", max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow],
 )
-settings.load_profile(os.environ.get("MPCVERIFY_HYPOTHESIS", "ci"))
 
 
 def pytest_collection_modifyitems(config, items):
@@ -30,3 +29,9 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+settings.register_profile(
+    "smoke", max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+    derandomize=True,
+)
+settings.load_profile(os.environ.get("MPCVERIFY_HYPOTHESIS", "ci"))

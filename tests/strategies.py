@@ -53,6 +53,6 @@ def polytope_pairs(draw, max_dim=4):
 @st.composite
 def small_boxes(draw, n):
     rng = np.random.default_rng(draw(seeds()))
-    w = rng.uniform(0.05, 0.4, size=n)
+    w = rng.uniform(0.15, 0.4, size=n)   # > |c|: the box contains the origin
     c = rng.uniform(-0.1, 0.1, size=n)
     return Polytope.from_box(c - w, c + w)

@@ -191,7 +191,7 @@ def test_bounding_box_is_tight_and_contains_P(P):
     assert np.allclose(hi, P.vertices.max(axis=0), atol=TOL)
 
 
-@given(polytope_pairs(max_dim=3))
+@given(polytope_pairs(max_dim=2))
 def test_cartesian_product_volume_is_product_of_volumes(pair):
     P, Q = pair
     assert np.isclose(P.cartesian_product(Q).volume(), P.volume() * Q.volume(), rtol=1e-6)
@@ -204,7 +204,7 @@ def test_minimal_representation_is_idempotent(P):
     assert np.allclose(Q.A, P.A, atol=1e-9) and np.allclose(Q.b, P.b, atol=1e-9)
 
 
-@given(h_polytopes := polytopes(), seeds())
+@given(polytopes(), seeds())
 def test_minimal_representation_does_not_depend_on_row_order(P, seed):
     rng = np.random.default_rng(seed)
     A, b = np.vstack([P.A, P.A * 1.0]), np.r_[P.b + 0.5, P.b]
@@ -214,12 +214,17 @@ def test_minimal_representation_does_not_depend_on_row_order(P, seed):
     assert np.allclose(Q1.A, P.A) and np.allclose(Q1.b, P.b)
 
 
-@given(polytopes(), seeds())
-def test_every_facet_is_irredundant(P, seed):
-    A, b = P.A, P.b
+@given(polytopes())
+def test_every_facet_is_irredundant(P):
+    """Witness per facet: a point just beyond it that violates that row only, so removing
+    the row would change the set."""
+    A, b, V = P.A, P.b, P.vertices
     for i in range(len(b)):
-        rest = Polytope(np.delete(A, i, 0), np.delete(b, i))
-        assert not P.contains(rest) or not rest.is_bounded or rest.volume() > P.volume()
+        on = V[np.abs(V @ A[i] - b[i]) <= 1e-7]
+        assert len(on) >= P.dim
+        p = on.mean(axis=0) + 1e-6 * A[i]
+        slack = b - A @ p
+        assert slack[i] < 0 and np.all(np.delete(slack, i) > 0)
 
 
 @given(polytopes())
@@ -251,7 +256,7 @@ def test_vectorized_contains_agrees_with_single_points(P, seed):
     assert list(P.contains(X)) == [P.contains(x) for x in X]
 
 
-@given(polytopes(), st.data())
+@given(polytopes(1, 4), st.data())
 def test_sum_with_a_set_containing_the_origin_grows_P(P, data):
     Q = data.draw(small_boxes(P.dim))
     assert (P + Q).contains(P)

@@ -1,0 +1,120 @@
+"""The quadcopter and its MPC family against the reference model facts and a cvxpy oracle."""
+
+import numpy as np
+import pytest
+
+from controllers import LinearMPC, OffsetFreeMPC, Quadcopter
+from controllers.simulation import REGULATOR_TUNING, TRACKING_TUNING, fly_merged, tracking_controllers
+
+QUAD = Quadcopter()
+SUBS = QUAD.subsystems()
+g = 9.81
+
+
+def test_linearization_matches_the_reference_matrices():
+    Ac, Bc = QUAD.linearize()
+    idx = [1, 4, 6, 9]
+    assert np.allclose(Ac[np.ix_(idx, idx)], [[0, 0, 0, 0], [1, 0, 0, 0], [0, g, 0, 0], [0, 0, 1, 0]])
+    assert np.allclose((Bc @ [-1, 0, 1, 0])[idx], [1.12, 0, 0, 0])
+    idy = [0, 3, 7, 10]
+    assert np.isclose(Ac[7, 3], -g) and np.allclose((Bc @ [0, 1, 0, -1])[idy], [1.12, 0, 0, 0])
+    assert np.allclose((Bc @ [1, 1, 1, 1])[[8, 11]], [14, 0])
+    assert np.allclose((Bc @ [-1, 1, -1, 1])[[2, 5]], [-44 / 15, 0])
+
+
+def test_decomposition_checks():
+    c = {k.id + k.subsystem: k for k in QUAD.check_decomposition()}
+    assert c["decomposition.block_decoupledquadcopter"].verdict == "pass"
+    assert c["decomposition.trim_independentquadcopter"].verdict == "pass"
+    assert all(c[f"decomposition.controllable{s}"].verdict == "pass" for s in "x y z yaw".split())
+    rot = c["decomposition.rotor_limitsquadcopter"]
+    # 0.700714 + 0.3 + 0.3 + 0.2 = 1.500714 > 1.5 on rotor 1
+    assert rot.verdict == "fail" and np.isclose(rot.margin, 1.5 - (QUAD.p.hover_input + 0.8))
+    u = np.asarray(rot.counterexample["u"])
+    assert np.max(u) > 1.5
+
+
+def test_trim_is_an_equilibrium():
+    x, u = QUAD.trim((1, 2, 3), 0.3)
+    assert np.allclose(QUAD.f(x, u), 0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["x", "z"])
+def test_qp_agrees_with_a_cvxpy_oracle(name):
+    import cvxpy as cp
+
+    Q, R, N = REGULATOR_TUNING[name]
+    s = SUBS[name]
+    mpc = LinearMPC(s, Q, R, N, terminal_cost="textbook")
+    rng = np.random.default_rng(1)
+    lo, hi = mpc.Xf.bounding_box()
+    agree = 0
+    starts = np.vstack([mpc.Xf.sample(10, 2) * 1.5, rng.uniform(3 * lo, 3 * hi, size=(15, s.n))])
+    for x0 in starts:
+        res = mpc.solve(x0)
+        u = cp.Variable((N, 1))
+        x = cp.Variable((N + 1, s.n))
+        cons = [x[0] == x0]
+        cost = 0
+        for k in range(N):
+            cons += [x[k + 1] == s.A @ x[k] + s.B @ u[k], s.X.A @ x[k] <= s.X.b, s.U.A @ u[k] <= s.U.b]
+            cost += cp.quad_form(x[k], Q) + R * cp.sum_squares(u[k])
+        cons += [mpc.Xf.A @ x[N] <= mpc.Xf.b]
+        cost += cp.quad_form(x[N], mpc.P)
+        prob = cp.Problem(cp.Minimize(cost), cons)
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+        oracle_feasible = prob.status == cp.OPTIMAL
+        assert res.feasible == oracle_feasible
+        if res.feasible:
+            agree += 1
+            assert np.max(np.abs(res.u_pred - u.value)) < 1e-5
+            assert abs(res.value - prob.value) <= 1e-6 * max(1, abs(prob.value))
+    assert agree > 0
+
+
+@pytest.mark.parametrize("name", ["x", "y", "z", "yaw"])
+def test_seed_regulators_are_feasible_from_the_task_start_states(name):
+    Q, R, N = REGULATOR_TUNING[name]
+    s = SUBS[name]
+    for variant in ("seed", "textbook"):
+        mpc = LinearMPC(s, Q, R, N, terminal_cost=variant)
+        x = np.zeros(s.n)
+        x[-1] = np.pi / 4 if name == "yaw" else 2.0
+        for _ in range(75):
+            r = mpc.solve(x)
+            assert r.feasible
+            x = s.A @ x + s.B @ r.u
+        assert abs(x[-1]) < 0.05 * (np.pi / 4 if name == "yaw" else 2.0)
+
+
+def test_offset_free_observer_has_the_requested_poles_and_the_seed_gain():
+    of = OffsetFreeMPC(SUBS["z"], *TRACKING_TUNING["z"], output=1)
+    assert np.allclose(of.observer_eigenvalues, [0.1, 0.2, 0.3])
+    assert np.allclose(of.L.ravel(), [-8.29, -2.4, -0.9], atol=0.01)  # seed, Sec. 5.1
+
+
+def test_offset_free_removes_a_constant_bias_on_a_step():
+    of = OffsetFreeMPC(SUBS["z"], *TRACKING_TUNING["z"], output=1)
+    ctrl = tracking_controllers(QUAD)
+    log = fly_merged(QUAD, ctrl, Tf=16.0, bias=np.full(4, -0.1), offset_free=of,
+                     reference=lambda t: np.array([0.0, 0.0, 1.0, 0.0]))
+    assert not np.any(~log.feasible)
+    assert abs(log.x[-1, 11] - 1.0) < 1e-3
+    plain = fly_merged(QUAD, ctrl, Tf=16.0, bias=np.full(4, -0.1),
+                       reference=lambda t: np.array([0.0, 0.0, 1.0, 0.0]))
+    assert abs(plain.x[-1, 11] - 1.0) > 1e-2  # without the observer an offset remains
+
+
+def test_merged_tracking_flies_the_start_of_the_path():
+    log = fly_merged(QUAD, tracking_controllers(QUAD), Tf=6.0)
+    m = log.metrics(QUAD)
+    assert m["infeasible_steps"] == 0 and m["angle_limit_violations"] == 0
+
+
+def test_nmpc_solves_and_reports_its_status():
+    from controllers.nmpc import NonlinearMPC
+
+    nm = NonlinearMPC(QUAD, N=10)
+    r = nm.solve(np.zeros(12), [0.0, 1.0, 0.1, 0.0])
+    assert r.feasible and r.status == "Solve_Succeeded"
+    assert np.all(r.u >= 0) and np.all(r.u <= 1.5) and r.x_pred.shape == (11, 12)
