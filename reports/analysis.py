@@ -151,8 +151,9 @@ def analyse_quadcopter_plant(quick: bool, log=print) -> dict:
     flights["offset-free (bias -0.1)"] = fly_merged(quad, ctrl, Tf=Tf, bias=np.full(4, -0.1),
                                                     offset_free=of)
     obs = of.observer_eigenvalues
-    checks.append(make_check("offset_free.observer_poles", "z", -float(np.max(np.abs(obs - of.requested_poles))),
-                             1e-6, statement="observer eigenvalues equal the requested poles",
+    pole_error = float(np.max(np.abs(obs - of.requested_poles)))
+    checks.append(make_check("offset_free.observer_poles", "z", -pole_error, 1e-6,
+                             statement="observer eigenvalues equal the requested poles",
                              counterexample={"eigenvalues": obs, "requested": of.requested_poles},
                              gain=of.L.ravel()))
     fo = flights["offset-free (bias -0.1)"]

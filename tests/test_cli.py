@@ -103,8 +103,9 @@ def test_report_on_the_builtin_quadcopter(tmp_path):
         assert "terminal_set" in names and "feasible_set" in names
         for c in sub["checks"]:
             assert {"id", "subsystem", "verdict", "margin", "tolerance", "counterexample"} <= set(c)
-    table = {(ln.split()[1], ln.split()[2]): ln.split()[0].lower()
-             for ln in r.stdout.splitlines() if ln.split() and ln.split()[0] in ("PASS", "FAIL", "INCONCLUSIVE")}
+    rows = [ln.split() for ln in r.stdout.splitlines()]
+    table = {(w[1], w[2]): w[0].lower() for w in rows
+             if w and w[0] in ("PASS", "FAIL", "INCONCLUSIVE")}
     for c in data["checks"]:
         assert table[(c["subsystem"], c["id"])] == c["verdict"]
     verdicts = {(c["subsystem"], c["id"]): c["verdict"] for c in data["checks"]}
