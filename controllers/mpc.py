@@ -78,6 +78,9 @@ class LinearMPC:
         self.Qbar, self.Rbar = Qbar, Rbar
         self.H = 2 * (Gam.T @ Qbar @ Gam + Rbar)
         self.F = 2 * Gam.T @ Qbar @ Phi
+        # f = F x0 + F_xs x_s + F_us u_s  (deviation cost around a target)
+        self.F_xs = -2 * Gam.T @ Qbar @ np.tile(np.eye(n), (self.N + 1, 1))
+        self.F_us = -2 * Rbar @ np.tile(np.eye(system.m), (self.N, 1))
         self._qp_cache: dict = {}
         self._qp = self._build_qp(np.zeros(n))
 
@@ -103,18 +106,24 @@ class LinearMPC:
             xs, us = np.zeros(n), np.zeros(m)
         else:
             xs, us = (np.asarray(v, float).ravel() for v in reference)
-        qp = self._qp if (reference is None or not self.shift) else self._build_qp(xs)
-        Xs = np.tile(xs, N + 1)
-        Us = np.tile(us, N)
-        f = self.F @ x - 2 * self.Gam.T @ self.Qbar @ Xs - 2 * self.Rbar @ Us
+        if reference is None:
+            qp, f = self._qp, self.F @ x
+        else:
+            qp = self._qp if not self.shift else self._build_qp(xs)
+            f = self.F @ x + self.F_xs @ xs + self.F_us @ us
         U, val, status, dt = qp.solve(x, f)
         if U is None:
             return ControlResult(None, False, status, solve_time=dt)
+        d = self.Phi @ x
+        if reference is not None:
+            d = d - np.tile(xs, N + 1)
+        const = float(d @ self.Qbar @ d)
+        if reference is not None:
+            Us = np.tile(us, N)
+            const += float(Us @ self.Rbar @ Us)
         Xp = (self.Phi @ x + self.Gam @ U).reshape(N + 1, n)
         Up = U.reshape(N, m)
-        const = float((self.Phi @ x - Xs) @ self.Qbar @ (self.Phi @ x - Xs) + Us @ self.Rbar @ Us)
-        value = val + const
-        return ControlResult(Up[0].copy(), True, status, value, Xp, Up, dt)
+        return ControlResult(Up[0].copy(), True, status, val + const, Xp, Up, dt)
 
     def stage_cost(self, x, u, reference=None) -> float:
         if reference is None:

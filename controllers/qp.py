@@ -22,36 +22,57 @@ DAQP_STATUS = {1: "optimal", 2: "soft_optimal", -1: "infeasible", -2: "cycling",
 
 
 class CondensedQP:
-    """A parametric QP in ``x0`` (see module docstring)."""
+    """A parametric QP in ``x0`` (see module docstring), on one DAQP workspace.
+
+    The workspace (``daqp.Model``) is set up once, so ``H`` is factorized once; each solve
+    updates only ``f`` and the upper bounds ``w + E x0``.
+    """
 
     def __init__(self, H, G, w, E, tol: Tolerance | None = None, primal_tol: float = 1e-9):
         self.H = np.ascontiguousarray((H + H.T) / 2)
         norms = np.linalg.norm(G, axis=1)
         keep = norms > 0
-        self.const_rows = (~keep)  # rows with no decision variable: 0 <= w + E x0
-        self.Gc, self.wc, self.Ec = G[~keep], w[~keep], E[~keep]
+        self.Gc, self.wc, self.Ec = G[~keep], w[~keep], E[~keep]  # rows free of U: 0 <= w + E x0
         self.G = np.ascontiguousarray(G[keep] / norms[keep, None])
         self.w = w[keep] / norms[keep]
-        self.E = E[keep] / norms[keep, None]
+        self.E = np.ascontiguousarray(E[keep] / norms[keep, None])
         self.tol = resolve(tol)
         self.primal_tol = primal_tol
         self._lower = np.full(len(self.w), -1e30)
         self._sense = np.zeros(len(self.w), dtype=np.int32)
+        self._ctol = float(self.tol.bound(np.max(np.abs(self.wc), initial=1.0)))
+        self._model = None
+
+    def _workspace(self, f, upper):
+        if self._model is None:
+            self._model = daqp.Model()
+            self._model.setup(self.H, f, self.G, upper, self._lower, self._sense)
+            self._model.settings = {"primal_tol": self.primal_tol}
+        else:
+            self._model.update(f=f, bupper=upper)
+        return self._model
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_model"] = None  # a workspace is rebuilt where the object lands
+        return state
 
     def solve(self, x0, f):
         """``(U, value, status, seconds)``; ``U`` is ``None`` unless solved and verified."""
         t0 = time.perf_counter()
-        x0 = np.asarray(x0, float)
-        if len(self.wc) and np.any(self.wc + self.Ec @ x0 < -self.tol.bound(self.wc)):
+        if len(self.wc) and (self.wc + self.Ec @ x0).min() < -self._ctol:
             return None, np.nan, "infeasible_initial_state", time.perf_counter() - t0
         upper = self.w + self.E @ x0
-        U, val, flag, _ = daqp.solve(self.H, np.ascontiguousarray(f), self.G, upper,
-                                     self._lower, self._sense, primal_tol=self.primal_tol)
-        status = DAQP_STATUS.get(flag, f"daqp_exitflag_{flag}")
+        model = self._model
+        if model is None:
+            model = self._workspace(np.ascontiguousarray(f, dtype=float), upper)
+        else:
+            model.update(f=f, bupper=upper)
+        U, val, flag, _ = model.solve()
         if flag != 1:
-            return None, np.nan, status, time.perf_counter() - t0
-        U = np.asarray(U)
-        viol = float(np.max(self.G @ U - upper, initial=0.0))
-        if viol > self.tol.bound(np.max(np.abs(upper), initial=1.0)):
+            return None, np.nan, DAQP_STATUS.get(flag, f"daqp_exitflag_{flag}"), time.perf_counter() - t0
+        # Re-verify the solution against every constraint (unit rows: violations are distances).
+        viol = (self.G @ U - upper).max()
+        if viol > self.tol.absolute + self.tol.relative * max(1.0, abs(upper).max()):
             return None, np.nan, f"verification_failed(violation={viol:.2e})", time.perf_counter() - t0
-        return U, float(val), status, time.perf_counter() - t0
+        return U, val, "optimal", time.perf_counter() - t0

@@ -1,0 +1,99 @@
+"""O_inf of the quadcopter subsystems and of MPT3's double integrator, against the same
+Gilbert-Tan iteration built from peer primitives (same inputs, sets compared).
+
+Run: python bench/bench_oinf.py
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from common import median_time, table
+
+from controllers import Quadcopter
+from controllers.simulation import REGULATOR_TUNING
+from mpcverify import LinearSystem, lqr, lqr_terminal_set
+from polyset import Polytope
+
+
+def constraint_rows(system, K):
+    Xk = system.X & system.U.inverse_affine_map(-K)
+    return Xk.A, Xk.b
+
+
+def peer_polytope(Acl, H, h, max_iter=200):
+    """Gilbert-Tan with python-polytope: stack H Acl^k, reduce each iteration."""
+    import polytope as pc
+
+    P = pc.reduce(pc.Polytope(H, h))
+    Ak = np.eye(Acl.shape[0])
+    for _ in range(max_iter):
+        Ak = Ak @ Acl
+        new = pc.reduce(pc.Polytope(np.vstack([P.A, H @ Ak]), np.r_[P.b, h]))
+        if new <= P:  # mutual containment within polytope's tolerance
+            return P
+        P = new
+    return P
+
+
+def peer_pypoman(Acl, H, h, max_iter=200):
+    """Gilbert-Tan with pypoman's LP (cvxopt): one LP per new row, as in ours."""
+    from pypoman.lp import solve_lp
+
+    R, r = H.copy(), h.copy()
+    Ak = np.eye(Acl.shape[0])
+    for _ in range(max_iter):
+        Ak = Ak @ Acl
+        added = False
+        for a, beta in zip(H @ Ak, h):
+            capR, capr = np.vstack([R, a]), np.r_[r, beta + 1.0]
+            x = solve_lp(-a, capR, capr)
+            if a @ x > beta + 1e-8:
+                R, r = np.vstack([R, a]), np.r_[r, beta]
+                added = True
+        if not added:
+            return R, r
+    return R, r
+
+
+def cases():
+    quad = Quadcopter()
+    subs = quad.subsystems()
+    for name in ("x", "y", "z", "yaw"):
+        s = subs[name]
+        yield f"{name} (Q=I, R=1)", s, np.eye(s.n), np.eye(1)
+        Q, R, _ = REGULATOR_TUNING[name]
+        yield f"{name} (seed)", s, Q, np.atleast_2d(R)
+    di = LinearSystem(np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[1.0], [0.5]]),
+                      Polytope.from_box([-5, -5], [5, 5]), Polytope.from_box([-1], [1]))
+    yield "MPT3 double integrator", di, np.eye(2), np.eye(1)
+
+
+def main():
+    rows = []
+    for label, s, Q, R in cases():
+        K, _ = lqr(s.A, s.B, Q, R)
+        res = lqr_terminal_set(s, K)
+        ours = median_time(lambda: lqr_terminal_set(s, K), repeats=9)
+        H, h = constraint_rows(s, K)
+        Acl = s.A - s.B @ K
+        row = [label, res.set.n_constraints, res.iterations, f"{ours * 1e3:.2f}"]
+        try:
+            t = median_time(lambda: peer_pypoman(Acl, H, h), repeats=3)
+            Rp, rp = peer_pypoman(Acl, H, h)
+            row += [f"{t * 1e3:.1f}", f"{t / ours:.1f}x", "yes" if Polytope(Rp, rp) == res.set else "NO"]
+        except ImportError:
+            row += ["-", "-", "-"]
+        try:
+            t = median_time(lambda: peer_polytope(Acl, H, h), repeats=3)
+            Pp = peer_polytope(Acl, H, h)
+            row += [f"{t * 1e3:.1f}", f"{t / ours:.1f}x", "yes" if Polytope(Pp.A, Pp.b) == res.set else "NO"]
+        except ImportError:
+            row += ["-", "-", "-"]
+        rows.append(row)
+    print("Maximal positive invariant set of the LQR closed loop, median ms")
+    table(rows, ["case", "facets", "iter", "polyset", "pypoman-LP loop", "ratio", "same",
+                 "polytope loop", "ratio", "same"])
+
+
+if __name__ == "__main__":
+    main()
