@@ -27,7 +27,8 @@ def main(samples: int = 2000):
     for x, f in zip(X0[:50], fs[:50]):
         qp.solve(x, f)
     t0 = time.perf_counter()
-    sols = [qp.solve(x, f) for x, f in zip(X0, fs)]
+    for x, f in zip(X0, fs):
+        qp.solve(x, f)
     t_qp = (time.perf_counter() - t0) / samples
     t0 = time.perf_counter()
     results = [mpc.solve(x) for x in X0]

@@ -3,7 +3,9 @@
 A campaign runs the real controller (its solver, its tolerances) in closed loop from many
 initial states and checks at every step ``k``:
 
-``recursive_feasibility``  the controller's problem is solved (status reported)
+``initial_feasibility``    the controller's problem is solved at the start state (a start state
+                           outside the feasible set is not a *recursive* feasibility failure)
+``recursive_feasibility``  feasible at ``k`` implies feasible at ``k+1`` (status reported)
 ``state_constraints``      ``x_k ∈ X`` (tolerance policy of ``X``)
 ``input_constraints``      ``u_k ∈ U``
 ``lyapunov_decrease``      ``V(x_{k+1}) - V(x_k) <= -l(x_k, u_k) + tol``  (``V`` = optimal value)
@@ -34,7 +36,7 @@ from polyset import Polytope
 
 from .results import CheckResult, make_check
 
-CHECKS = ("recursive_feasibility", "state_constraints", "input_constraints",
+CHECKS = ("initial_feasibility", "recursive_feasibility", "state_constraints", "input_constraints",
           "lyapunov_decrease", "value_decrease", "convergence")
 
 
@@ -90,6 +92,10 @@ def _run_trajectory(ctrl, plant, spec: CampaignSpec, x0):
     res = ctrl.solve(x, spec.reference)
     steps = 0
     failed = set()
+    if not res.feasible:
+        fails.append({"check": "initial_feasibility", "initial_state": x0, "step": 0,
+                      "state": x, "quantity": "solver status", "value": res.status})
+        return {"initial_feasibility"}, fails, worst, 0
     for k in range(spec.steps):
         if not res.feasible:
             fails.append({"check": "recursive_feasibility", "initial_state": x0, "step": k,

@@ -56,7 +56,8 @@ def assert_checks_pass(checks: list[CheckResult], what: str = "checks") -> None:
 def assert_recursively_feasible(result) -> None:
     """A campaign result with no recursive-feasibility or constraint failure."""
     checks = [c for c in result.checks() if c.id in (
-        "campaign.recursive_feasibility", "campaign.state_constraints", "campaign.input_constraints")]
+        "campaign.initial_feasibility", "campaign.recursive_feasibility",
+        "campaign.state_constraints", "campaign.input_constraints")]
     _raise(checks, f"campaign {result.name}")
 
 

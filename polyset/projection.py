@@ -2,10 +2,10 @@
 
 Two methods, chosen by the case:
 
-* **vertex projection** (bounded sets whose vertices are known, or with more than two
-  coordinates to eliminate): project the vertices, take the hull;
-* **Fourier–Motzkin elimination** (one or two coordinates to eliminate, as in the pre-set of
-  a system with one or two inputs, or an unbounded set): equalities are used first to
+* **vertex projection** (bounded sets whose vertices are known, or with many rows or more
+  than two coordinates to eliminate): project the vertices, take the hull;
+* **Fourier–Motzkin elimination** (unbounded sets, or one or two coordinates to eliminate
+  from at most 60 rows, as in the pre-set of a small system): equalities are used first to
   substitute variables away exactly; then each remaining variable ``z_j`` is eliminated by
   pairing every row with positive coefficient with every row with negative coefficient,
   followed by a minimal-representation pass so that the row count stays small.
@@ -44,10 +44,11 @@ def project(P: Polytope, dims, method: str | None = None) -> Polytope:
         return Polytope.empty(len(dims))
     if method is None:
         eliminated = P.dim - len(dims)
+        rows = len(P._raw_h()[1])
         if P._V is not None and P._bounded:
             method = "vertex"
-        elif eliminated <= 2 or not P.is_bounded:
-            method = "fourier-motzkin"
+        elif not P.is_bounded or (eliminated <= 2 and rows <= 60):
+            method = "fourier-motzkin"   # FM pairs grow with rows^2: only for few rows
         else:
             method = "vertex"
     if method == "vertex":

@@ -113,6 +113,12 @@ def test_slightly_infeasible_solver_is_caught():
     assert res.failures["input_constraints"] > 0
 
 
+def test_infeasible_start_is_not_a_recursive_feasibility_failure():
+    res = run_campaign(spec(), np.array([[50.0, 50.0], [0.1, 0.0]]))
+    assert res.failures["initial_feasibility"] == 1
+    assert res.failures["recursive_feasibility"] == 0
+
+
 def test_failed_solve_is_never_an_input():
     r = make_mpc().solve(np.array([50.0, 50.0]))
     assert isinstance(r, ControlResult) and not r.feasible and r.u is None
