@@ -37,17 +37,9 @@ def main(samples: int = 2000):
 
     import cvxpy as cp
 
-    u = cp.Variable((N, 1))
-    x = cp.Variable((N + 1, s.n))
-    x0 = cp.Parameter(s.n)
-    cons = [x[0] == x0]
-    cost = 0
-    for k in range(N):
-        cons += [x[k + 1] == s.A @ x[k] + s.B @ u[k], s.X.A @ x[k] <= s.X.b, s.U.A @ u[k] <= s.U.b]
-        cost += cp.quad_form(x[k], Q) + R * cp.sum_squares(u[k])
-    cons += [mpc.Xf.A @ x[N] <= mpc.Xf.b]
-    cost += cp.quad_form(x[N], mpc.P)
-    prob = cp.Problem(cp.Minimize(cost), cons)
+    from controllers.oracle import cvxpy_regulator
+
+    prob, x0, u = cvxpy_regulator(mpc)
     m = min(samples, 300)
     times, diffs = [], []
     for xi, r in zip(X0[:m], results[:m]):

@@ -43,6 +43,8 @@ def test_trim_is_an_equilibrium():
 def test_qp_agrees_with_a_cvxpy_oracle(name):
     import cvxpy as cp
 
+    from controllers.oracle import cvxpy_regulator
+
     Q, R, N = REGULATOR_TUNING[name]
     s = SUBS[name]
     mpc = LinearMPC(s, Q, R, N, terminal_cost="textbook")
@@ -52,16 +54,8 @@ def test_qp_agrees_with_a_cvxpy_oracle(name):
     starts = np.vstack([mpc.Xf.sample(10, 2) * 1.5, rng.uniform(3 * lo, 3 * hi, size=(15, s.n))])
     for x0 in starts:
         res = mpc.solve(x0)
-        u = cp.Variable((N, 1))
-        x = cp.Variable((N + 1, s.n))
-        cons = [x[0] == x0]
-        cost = 0
-        for k in range(N):
-            cons += [x[k + 1] == s.A @ x[k] + s.B @ u[k], s.X.A @ x[k] <= s.X.b, s.U.A @ u[k] <= s.U.b]
-            cost += cp.quad_form(x[k], Q) + R * cp.sum_squares(u[k])
-        cons += [mpc.Xf.A @ x[N] <= mpc.Xf.b]
-        cost += cp.quad_form(x[N], mpc.P)
-        prob = cp.Problem(cp.Minimize(cost), cons)
+        prob, x0_param, u = cvxpy_regulator(mpc)
+        x0_param.value = x0
         prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
         oracle_feasible = prob.status == cp.OPTIMAL
         assert res.feasible == oracle_feasible
