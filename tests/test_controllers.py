@@ -112,3 +112,33 @@ def test_nmpc_solves_and_reports_its_status():
     r = nm.solve(np.zeros(12), [0.0, 1.0, 0.1, 0.0])
     assert r.feasible and r.status == "Solve_Succeeded"
     assert np.all(r.u >= 0) and np.all(r.u <= 1.5) and r.x_pred.shape == (11, 12)
+
+
+@pytest.mark.parametrize("name,ref", [("x", -2.0), ("y", -2.0), ("z", -2.0), ("yaw", np.pi / 4)])
+def test_tracking_with_table2_tunings_reaches_the_reference(name, ref):
+    from controllers import SUBSYSTEMS, TrackingMPC
+
+    sub = next(s for s in SUBSYSTEMS if s.name == name)
+    s = SUBS[name]
+    mpc = TrackingMPC(s, *TRACKING_TUNING[name], output=sub.output)
+    x = np.zeros(s.n)
+    for _ in range(60):  # 12 s
+        r = mpc.solve(x, ref)
+        assert r.feasible and r.info["target_exact"]
+        assert s.U.contains(r.u) and s.X.contains(x)
+        x = s.A @ x + s.B @ r.u
+    assert abs(x[sub.output] - ref) < 0.02 * abs(ref)
+
+
+def test_unreachable_reference_falls_back_to_the_closest_admissible_target():
+    from controllers import steady_state_target
+    from mpcverify import LinearSystem
+    from polyset import Polytope
+
+    # x+ = 0.5 x + u with |u| <= 1: steady states x = 2u, so |x_s| <= 2 only
+    s = LinearSystem(np.array([[0.5]]), np.array([[1.0]]), Polytope.from_box([-10], [10]),
+                     Polytope.from_box([-1], [1]))
+    xs, us, exact = steady_state_target(s, [[1.0]], [5.0])
+    assert not exact and np.isclose(xs[0], 2.0, atol=1e-6) and np.isclose(us[0], 1.0, atol=1e-6)
+    xs, us, exact = steady_state_target(s, [[1.0]], [1.0])
+    assert exact and np.isclose(xs[0], 1.0) and np.isclose(us[0], 0.5)
