@@ -36,13 +36,21 @@ from .tolerance import Tolerance, group_equal_rows, normalize_rows, resolve
 
 
 def _unique_rows(V: np.ndarray, tol: Tolerance) -> np.ndarray:
+    """``V`` without repeated points (within the policy's bound), ``O(k log k)``.
+
+    Points are sorted by rounded coordinates and each is compared with the last kept one;
+    a pair that rounding separates stays duplicated, which is harmless (the complete check
+    and the hull are indifferent to repeated points).
+    """
     if len(V) <= 1:
         return V
-    keep: list[np.ndarray] = []
-    for v in V:
-        if not any(np.max(np.abs(v - w)) <= tol.bound(np.max(np.abs(w))) for w in keep):
-            keep.append(v)
-    return np.array(keep)
+    order = np.lexsort(np.round(V, 7).T[::-1])
+    keep = [order[0]]
+    for i in order[1:]:
+        w = V[keep[-1]]
+        if np.max(np.abs(V[i] - w)) > tol.bound(np.max(np.abs(w))):
+            keep.append(i)
+    return V[np.sort(keep)]
 
 
 def _merge_parallel(A, b, tol: Tolerance):
