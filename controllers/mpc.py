@@ -24,7 +24,7 @@ from mpcverify.sets import horizon_constraints, lqr_terminal_set
 from mpcverify.system import LinearSystem
 from polyset import Polytope
 
-from .qp import CondensedQP
+from .qp import CondensedQP, solve_dense_qp
 
 
 def prediction_matrices(A, B, N):
@@ -140,10 +140,8 @@ def steady_state_target(system: LinearSystem, C, r, d=None, Rs=None, Qs=None):
     ``C x_s = r``, ``x_s ∈ X``, ``u_s ∈ U``. If it is infeasible, the closest admissible
     steady state ``min (C x_s - r)'Q_s (C x_s - r)`` s.t. the same without ``C x_s = r``.
     Returns ``(x_s, u_s, exact)``; ``exact`` is False for the closest-admissible fallback.
-    Both problems are solved by DAQP (equalities as two-sided rows) and verified.
+    Both problems are solved by :func:`controllers.qp.solve_dense_qp` and verified.
     """
-    import daqp
-
     n, m = system.n, system.m
     C = np.atleast_2d(np.asarray(C, float))
     r = np.atleast_1d(np.asarray(r, float))
@@ -170,17 +168,9 @@ def steady_state_target(system: LinearSystem, C, r, d=None, Rs=None, Qs=None):
             H[:n, :n] = 2 * C.T @ Qs @ C
             H[n:, n:] = 2e-6 * Rs
             f = np.r_[-2 * C.T @ Qs @ r, np.zeros(m)]
-        A_all = np.vstack([Ain, Aeq])
-        up = np.r_[bin_, beq]
-        lo = np.r_[np.full(len(bin_), -1e30), beq]
-        sense = np.r_[np.zeros(len(bin_), np.int32), np.full(len(beq), 5, np.int32)].astype(np.int32)
-        z, _, flag, _ = daqp.solve(np.ascontiguousarray(H + reg), f, np.ascontiguousarray(A_all),
-                                   up, lo, sense)
-        if flag == 1:
-            z = np.asarray(z)
-            ok = (np.all(Ain @ z <= bin_ + 1e-7) and np.allclose(Aeq @ z, beq, atol=1e-7))
-            if ok:
-                return z[:n], z[n:], exact
+        z = solve_dense_qp(H + reg, f, Ain, bin_, Aeq, beq)
+        if z is not None:
+            return z[:n], z[n:], exact
     raise RuntimeError("no admissible steady state exists for this system")
 
 

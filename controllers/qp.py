@@ -76,3 +76,27 @@ class CondensedQP:
         if viol > self.tol.absolute + self.tol.relative * max(1.0, abs(upper).max()):
             return None, np.nan, f"verification_failed(violation={viol:.2e})", time.perf_counter() - t0
         return U, val, "optimal", time.perf_counter() - t0
+
+
+def solve_dense_qp(H, f, A_in, b_in, A_eq, b_eq, tol: Tolerance | None = None):
+    """``min 1/2 z'Hz + f'z  s.t.  A_in z <= b_in, A_eq z = b_eq`` (DAQP), verified.
+
+    Returns ``z`` or ``None`` when not solved or when the solution violates a constraint
+    beyond the tolerance policy.
+    """
+    tol = resolve(tol)
+    A = np.ascontiguousarray(np.vstack([A_in, A_eq]))
+    up = np.concatenate([b_in, b_eq])
+    lo = np.concatenate([np.full(len(b_in), -1e30), b_eq])
+    sense = np.concatenate([np.zeros(len(b_in), np.int32), np.full(len(b_eq), 5, np.int32)])
+    z, _, flag, _ = daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(f, dtype=float),
+                               A, up, lo, sense, primal_tol=tol.lp)
+    if flag != 1:
+        return None
+    z = np.asarray(z)
+    bound = tol.bound(float(np.max(np.abs(up), initial=1.0)))
+    if len(b_in) and np.max(A_in @ z - b_in) > bound:
+        return None
+    if len(b_eq) and np.max(np.abs(A_eq @ z - b_eq)) > bound:
+        return None
+    return z
