@@ -48,6 +48,8 @@ def main(samples: int = 2000):
         prob.solve(solver=cp.CLARABEL)
         times.append(time.perf_counter() - t0)
         if r.feasible and prob.status == cp.OPTIMAL:
+            # the difference is judged at tight Clarabel tolerances (the timing above is default)
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
             diffs.append(float(np.max(np.abs(u.value.ravel() - r.u_pred.ravel()))))
     t_cvx = statistics.median(times)
     print(f"x-subsystem regulator, N = {N}, {samples} states ({sum(feasible)} feasible)")
@@ -55,7 +57,7 @@ def main(samples: int = 2000):
     print(f"  whole controller call      : {t_ctrl * 1e6:8.1f} us/solve  ({1 / t_ctrl:9.0f} solves/s)")
     print(f"  cvxpy + Clarabel re-solve  : {t_cvx * 1e6:8.1f} us/solve  (median of {m})")
     print(f"  ratio cvxpy / QP layer     : {t_cvx / t_qp:8.1f}x;  / controller call: {t_cvx / t_ctrl:.1f}x")
-    print(f"  max |u_ours - u_cvxpy|     : {max(diffs):.2e} over {len(diffs)} states")
+    print(f"  max |u_ours - u_cvxpy|     : {max(diffs):.2e} over {len(diffs)} states (tight tolerances)")
 
     from controllers.nmpc import NonlinearMPC
     from controllers.quadcopter import mpc_reference

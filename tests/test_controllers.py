@@ -61,7 +61,7 @@ def test_qp_agrees_with_a_cvxpy_oracle(name):
         assert res.feasible == oracle_feasible
         if res.feasible:
             agree += 1
-            assert np.max(np.abs(res.u_pred - u.value)) < 1e-5
+            assert np.max(np.abs(res.u_pred - u.value)) < 1e-6
             assert abs(res.value - prob.value) <= 1e-6 * max(1, abs(prob.value))
     assert agree > 0
 
