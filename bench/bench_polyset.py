@@ -61,8 +61,10 @@ def main():
     table(rows, ["case", "facets", "polyset", "polytope", "ratio", "same", "pypoman(H-V-H)",
                  "ratio", "same"])
 
-    rows = []
-    for n, m in [(2, 20), (3, 40), (4, 40), (5, 30), (6, 30)]:
+    print("\nConversions and operations (ours; peers where they have the operation), median ms")
+    print("case, vertices, H->V, V->H, P+box, P-box, proj 2D | pypoman H->V, ratio | "
+          "polytope proj, ratio, same")
+    for n, m in [(2, 20), (3, 40), (4, 40), (5, 30)]:
         A, b = random_h(n, m, seed=7 * n + m)
         P = Polytope(A, b)
         P._minimal()
@@ -83,10 +85,7 @@ def main():
             R = pc.projection(pc.Polytope(A, b), [1, 2])
             same = Polytope(R.A, R.b) == project(Polytope(A, b), [0, 1])
             row += [f"{t * 1e3:.2f}", f"{t / t_proj:.1f}x", "yes" if same else "NO"]
-        rows.append(row)
-    print("\nConversions and operations (ours; peers where they have the operation), median ms")
-    table(rows, ["case", "vertices", "H->V", "V->H", "P+box", "P-box", "proj 2D",
-                 "pypoman H->V", "ratio", "polytope proj", "ratio", "same"])
+        print(", ".join(str(c) for c in row), flush=True)
 
 
 if __name__ == "__main__":
