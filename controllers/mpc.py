@@ -133,6 +133,10 @@ class LinearMPC:
         return float(dx @ self.Q @ dx + du @ self.R @ du)
 
 
+class NoAdmissibleTarget(RuntimeError):
+    """No steady state satisfies the constraints (for the given disturbance estimate)."""
+
+
 def steady_state_target(system: LinearSystem, C, r, d=None, Rs=None, Qs=None):
     """Target ``(x_s, u_s)`` for output reference ``r`` (and input disturbance ``d``).
 
@@ -171,7 +175,8 @@ def steady_state_target(system: LinearSystem, C, r, d=None, Rs=None, Qs=None):
         z = solve_dense_qp(H + reg, f, Ain, bin_, Aeq, beq)
         if z is not None:
             return z[:n], z[n:], exact
-    raise RuntimeError("no admissible steady state exists for this system")
+    raise NoAdmissibleTarget("no steady state satisfies the constraints"
+                             + (f" with disturbance {np.round(d, 6).tolist()}" if np.any(d) else ""))
 
 
 class TrackingMPC:
@@ -188,7 +193,10 @@ class TrackingMPC:
 
     def solve(self, x, reference=None) -> ControlResult:
         r = 0.0 if reference is None else float(np.ravel(reference)[0])
-        xs, us, exact = self.target(r)
+        try:
+            xs, us, exact = self.target(r)
+        except NoAdmissibleTarget as exc:
+            return ControlResult(None, False, f"no_admissible_target: {exc}")
         res = self.mpc.solve(x, (xs, us))
         res.info.update({"x_s": xs, "u_s": us, "target_exact": exact})
         return res
@@ -235,7 +243,11 @@ class OffsetFreeMPC:
         n = self.system.n
         xh, dh = self.z[:n], self.z[n:]
         r = 0.0 if reference is None else float(np.ravel(reference)[0])
-        xs, us, exact = self.tracking.target(r, dh)
+        try:
+            xs, us, exact = self.tracking.target(r, dh)
+        except NoAdmissibleTarget as exc:
+            return ControlResult(None, False, f"no_admissible_target: {exc}",
+                                 info={"x_hat": xh.copy(), "d_hat": dh.copy()})
         # Prediction with the disturbance: x+ = A x + B (u + d̂): shift input by d̂.
         res = self._solve_with_disturbance(xh, xs, us, dh)
         res.info.update({"x_hat": xh.copy(), "d_hat": dh.copy(), "x_s": xs, "u_s": us})

@@ -123,3 +123,121 @@ def fly_nmpc(quad: Quadcopter, nmpc, Tf: float = 40.0, x0=None, reference=mpc_re
         times.append(res.solve_time)
     return FlightLog(np.arange(steps + 1) * quad.p.Ts, np.array(xs_hist), np.array(us_hist),
                      np.array(refs), np.array(feas), np.array(times))
+
+
+class MergedController:
+    """The four subsystem controllers as one controller of the 12-state quadcopter.
+
+    Implements :class:`mpcverify.protocol.Controller`: ``solve(x)`` splits ``x`` into the
+    subsystem states, solves the four problems and merges their inputs into rotor commands
+    ``u = u_hover + Σ t_k v_k``. Feasible only when all four are; ``value`` is the sum of the
+    four optimal values (a Lyapunov candidate for the merged loop when each is one).
+    ``z_controller`` may replace the z-controller (e.g. an :class:`ObserverController`).
+    """
+
+    def __init__(self, quad: Quadcopter, controllers: dict, z_controller=None):
+        self.quad, self.controllers, self.z_controller = quad, controllers, z_controller
+
+    def reset(self):
+        if self.z_controller is not None and hasattr(self.z_controller, "reset"):
+            self.z_controller.reset()
+
+    def solve(self, x, reference=None):
+        from mpcverify.protocol import ControlResult
+
+        x = np.asarray(x, float)
+        v, value, t, status = {}, 0.0, 0.0, []
+        for s in SUBSYSTEMS:
+            ctrl = self.z_controller if (s.name == "z" and self.z_controller is not None) \
+                else self.controllers[s.name]
+            res = ctrl.solve(x[list(s.states)] if ctrl is not self.z_controller else x)
+            t += res.solve_time
+            status.append(f"{s.name}:{res.status}")
+            if not res.feasible:
+                return ControlResult(None, False, "; ".join(status), solve_time=t)
+            v[s.name] = res.u
+            value += res.value
+        return ControlResult(self.quad.merge_inputs(v), True, "optimal", value, solve_time=t,
+                             info={"v": v})
+
+    def stage_cost(self, x, u, reference=None):
+        """Sum of the subsystem stage costs at ``x`` and the rotor commands ``u``.
+
+        The subsystem inputs are recovered from ``u``: ``v = T^{-1} (u - u_hover)`` with
+        ``T = [t_x t_y t_z t_yaw]`` (orthogonal columns, invertible).
+        """
+        x = np.asarray(x, float)
+        T = np.column_stack([s.direction for s in SUBSYSTEMS])
+        v = np.linalg.solve(T, np.asarray(u, float) - self.quad.p.hover_input)
+        total = 0.0
+        for k, s in enumerate(SUBSYSTEMS):
+            ctrl = self.controllers[s.name]
+            mpc = getattr(ctrl, "mpc", ctrl)
+            total += mpc.stage_cost(x[list(s.states)], v[k:k + 1])
+        return total
+
+
+class ObserverController:
+    """An :class:`OffsetFreeMPC` driven by the measured height inside a campaign.
+
+    At each call with the plant state ``x_k`` it first updates the observer with the previous
+    measurement and input, then solves from the estimate; ``reset()`` starts a trajectory,
+    whose first measurement initializes the measured coordinate of the estimate (the others,
+    and the disturbance, start at 0).
+    """
+
+    def __init__(self, offset_free: OffsetFreeMPC, measured_index: int = 11):
+        self.of, self.idx = offset_free, measured_index
+        self.reset()
+
+    def reset(self):
+        self.of.reset()
+        self._prev = None
+
+    def solve(self, x, reference=None):
+        y = float(np.asarray(x)[self.idx])
+        if self._prev is not None:
+            self.of.observe(*self._prev)
+        else:
+            x_hat = np.zeros(self.of.system.n)
+            x_hat[int(np.argmax(self.of.C.ravel()))] = y
+            self.of.reset(x_hat)
+        res = self.of.solve(None, reference)
+        self._prev = (y, res.u if res.feasible else np.zeros(1))
+        return res
+
+
+def regulator_controllers(quad: Quadcopter, variant: str = "textbook", tuning=None) -> dict:
+    from .mpc import LinearMPC
+
+    tuning = tuning or REGULATOR_TUNING
+    subs = quad.subsystems()
+    return {s.name: LinearMPC(subs[s.name], tuning[s.name][0], tuning[s.name][1],
+                              tuning[s.name][2], terminal_cost=variant) for s in SUBSYSTEMS}
+
+
+def nonlinear_plant(quad: Quadcopter | None = None, bias=None):
+    """The nonlinear quadcopter as a campaign plant (rotor commands in, state after Ts out)."""
+    from mpcverify.campaign import Plant
+
+    quad = quad or Quadcopter()
+    return Plant(lambda x, u: quad.step(x, u, bias), "nonlinear quadcopter")
+
+
+def product_samples(sets: dict, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` full 12-states, each subsystem part uniform in its set: uniform on the product."""
+    X = np.zeros((n, 12))
+    for k, s in enumerate(SUBSYSTEMS):
+        X[:, list(s.states)] = sets[s.name].sample(n, seed + k)
+    return X
+
+
+def quad_constraint_sets(quad: Quadcopter | None = None):
+    """``X``: |roll|, |pitch| <= 0.035 rad; ``U``: rotor commands in [u_min, u_max]."""
+    from polyset import Polytope
+
+    quad = quad or Quadcopter()
+    lo, hi = np.full(12, -np.inf), np.full(12, np.inf)
+    lo[[3, 4]], hi[[3, 4]] = -0.035, 0.035
+    return (Polytope.from_box(lo, hi),
+            Polytope.from_box(np.full(4, quad.p.u_min), np.full(4, quad.p.u_max)))

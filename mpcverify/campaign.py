@@ -89,6 +89,8 @@ def _run_trajectory(ctrl, plant, spec: CampaignSpec, x0):
     fails: list[dict] = []
     worst = {c: math.inf for c in CHECKS}
     x = np.asarray(x0, float)
+    if hasattr(ctrl, "reset"):
+        ctrl.reset()  # controllers with internal state (observers) start each trajectory fresh
     res = ctrl.solve(x, spec.reference)
     steps = 0
     failed = set()
@@ -97,20 +99,22 @@ def _run_trajectory(ctrl, plant, spec: CampaignSpec, x0):
                       "state": x, "quantity": "solver status", "value": res.status})
         return {"initial_feasibility"}, fails, worst, 0
     for k in range(spec.steps):
+        # the realized state is judged first: a plant that leaves X is reported as such even
+        # when the controller then also fails
+        sm = float(np.min(X.b - X.A @ x)) if X.n_constraints else math.inf
+        worst["state_constraints"] = min(worst["state_constraints"], sm)
+        if not X.contains(x) and "state_constraints" not in failed:
+            failed.add("state_constraints")
+            fails.append({"check": "state_constraints", "initial_state": x0, "step": k,
+                          "state": x, "quantity": "min slack of X", "value": sm})
         if not res.feasible:
             fails.append({"check": "recursive_feasibility", "initial_state": x0, "step": k,
                           "state": x, "quantity": "solver status", "value": res.status})
             failed.add("recursive_feasibility")
             break
         u = np.asarray(res.u, float)
-        sm = float(np.min(X.b - X.A @ x)) if X.n_constraints else math.inf
         um = float(np.min(U.b - U.A @ u)) if U.n_constraints else math.inf
-        worst["state_constraints"] = min(worst["state_constraints"], sm)
         worst["input_constraints"] = min(worst["input_constraints"], um)
-        if not X.contains(x) and "state_constraints" not in failed:
-            failed.add("state_constraints")
-            fails.append({"check": "state_constraints", "initial_state": x0, "step": k,
-                          "state": x, "quantity": "min slack of X", "value": sm})
         if not U.contains(u) and "input_constraints" not in failed:
             failed.add("input_constraints")
             fails.append({"check": "input_constraints", "initial_state": x0, "step": k,

@@ -129,7 +129,78 @@ def analyse_subsystem(spec: SubsystemSpec, *, quick: bool, samples: int, steps: 
             "seconds": time.perf_counter() - t0}
 
 
-def analyse_quadcopter_plant(quick: bool, log=print) -> dict:
+def _make_merged(variant):
+    from controllers.quadcopter import Quadcopter
+    from controllers.simulation import MergedController, regulator_controllers
+
+    quad = Quadcopter()
+    return MergedController(quad, regulator_controllers(quad, variant))
+
+
+def _make_merged_offset_free():
+    from controllers.mpc import OffsetFreeMPC
+    from controllers.quadcopter import Quadcopter
+    from controllers.simulation import (
+        TRACKING_TUNING,
+        MergedController,
+        ObserverController,
+        regulator_controllers,
+    )
+
+    quad = Quadcopter()
+    of = OffsetFreeMPC(quad.subsystems()["z"], *TRACKING_TUNING["z"], output=1)
+    return MergedController(quad, regulator_controllers(quad, "textbook"), ObserverController(of))
+
+
+def _make_nonlinear_plant(bias):
+    from controllers.simulation import nonlinear_plant
+
+    return nonlinear_plant(None, bias)
+
+
+def nonlinear_campaigns(quick: bool, seed: int, workers: int = 1, scheduler=None,
+                        progress: bool = False) -> dict:
+    """Do the linear-model certificates carry over to the nonlinear plant?
+
+    The four regulators merged into rotor commands (seed and textbook terminal costs), and the
+    textbook regulators with the offset-free z-controller under a -0.1 rotor bias, flown on the
+    nonlinear model from start states uniform on the product of the four terminal sets (the
+    offset-free design: its own z terminal set). Constraints: |roll|, |pitch| <= 0.035 and
+    the rotor limits [0, 1.5] (the plant's, not the subsystems' boxes).
+    """
+    from controllers.mpc import OffsetFreeMPC
+    from controllers.quadcopter import Quadcopter
+    from controllers.simulation import (
+        TRACKING_TUNING,
+        product_samples,
+        quad_constraint_sets,
+        regulator_controllers,
+    )
+
+    quad = Quadcopter()
+    X, U = quad_constraint_sets(quad)
+    n = 16 if quick else 120
+    steps = 30 if quick else 50
+    out = {}
+    for variant in ("seed", "textbook"):
+        sets = {k: c.Xf for k, c in regulator_controllers(quad, variant).items()}
+        X0 = product_samples(sets, n, seed)
+        spec = CampaignSpec(partial(_make_merged, variant), partial(_make_nonlinear_plant, None),
+                            X, U, steps=steps, name=f"nonlinear/{variant}")
+        out[variant] = run_campaign(spec, X0, workers=workers, scheduler=scheduler,
+                                    progress=progress, chunk_size=max(4, n // 8))
+    sets = {k: c.Xf for k, c in regulator_controllers(quad, "textbook").items()}
+    sets["z"] = OffsetFreeMPC(quad.subsystems()["z"], *TRACKING_TUNING["z"], output=1).tracking.mpc.Xf
+    X0 = product_samples(sets, n, seed)
+    spec = CampaignSpec(_make_merged_offset_free, partial(_make_nonlinear_plant, np.full(4, -0.1)),
+                        X, U, steps=steps, name="nonlinear/offset-free", check_lyapunov=False)
+    out["offset-free (bias -0.1)"] = run_campaign(spec, X0, workers=workers, scheduler=scheduler,
+                                                  progress=progress, chunk_size=max(4, n // 8))
+    return out
+
+
+def analyse_quadcopter_plant(quick: bool, log=print, seed: int = 0, workers: int = 1,
+                             scheduler=None, progress: bool = False) -> dict:
     from controllers.mpc import OffsetFreeMPC
     from controllers.nmpc import NonlinearMPC
     from controllers.quadcopter import Quadcopter
@@ -168,8 +239,15 @@ def analyse_quadcopter_plant(quick: bool, log=print) -> dict:
             statement=f"{label}: every controller problem solved along the path",
             counterexample={"infeasible_steps": m["infeasible_steps"]}))
     metrics["offset-free (bias -0.1)"]["initial_drop_m"] = float(zerr.min())
+    camps = nonlinear_campaigns(quick, seed, workers, scheduler, progress)
+    for label, camp in camps.items():
+        key = label.split(" ")[0]
+        checks.extend(CheckResult(f"nonlinear_campaign.{key}.{c.id.split('.', 1)[1]}", "quadcopter",
+                                  c.verdict, c.margin, c.tolerance, c.counterexample, c.details)
+                      for c in camp.checks("quadcopter"))
+    log(f"  nonlinear plant: campaigns done ({time.perf_counter() - t0:.1f} s)")
     return {"quad": quad, "checks": checks, "flights": flights, "metrics": metrics,
-            "observer": {"eigenvalues": obs, "gain": of.L.ravel()}}
+            "campaigns": camps, "observer": {"eigenvalues": obs, "gain": of.L.ravel()}}
 
 
 def run_analysis(cfg: AnalysisConfig, *, quick: bool = False, seed: int | None = None,
@@ -184,7 +262,8 @@ def run_analysis(cfg: AnalysisConfig, *, quick: bool = False, seed: int | None =
         subs.append(analyse_subsystem(spec, quick=quick, samples=samples, steps=steps, seed=seed,
                                       workers=workers, scheduler=scheduler, progress=progress,
                                       log=log))
-    plant = analyse_quadcopter_plant(quick, log) if cfg.model == "quadcopter" else None
+    plant = (analyse_quadcopter_plant(quick, log, seed, workers, scheduler, progress)
+             if cfg.model == "quadcopter" else None)
     checks = [c for s in subs for c in s["checks"]] + (plant["checks"] if plant else [])
     return {"config": cfg, "subsystems": subs, "plant": plant, "checks": checks,
             "meta": {"name": cfg.name, "config": cfg.path, "seed": seed, "quick": quick,
@@ -217,5 +296,6 @@ def results_json(res: dict) -> dict:
             "seconds": s["seconds"]}
     if res["plant"]:
         out["nonlinear"] = {"metrics": _plain(res["plant"]["metrics"]),
-                            "observer": _plain(res["plant"]["observer"])}
+                            "observer": _plain(res["plant"]["observer"]),
+                            "campaigns": {k: v.to_dict() for k, v in res["plant"]["campaigns"].items()}}
     return out

@@ -165,6 +165,25 @@ def write_pdf(res: dict, path) -> None:
         t = Table(rows)
         t.setStyle(TableStyle([("FONTSIZE", (0, 0), (-1, -1), 7),
                                ("GRID", (0, 0), (-1, -1), 0.25, colors.grey)]))
+        story += [t, Paragraph("Do the certificates carry over to the nonlinear plant?", h2),
+                  Paragraph(
+                      "Closed-loop campaigns on the nonlinear model from start states uniform on "
+                      "the product of the subsystem terminal sets (the linear-model certificates "
+                      "hold there for the textbook design). Constraints: |roll|, |pitch| <= 0.035 "
+                      "rad and the rotor limits [0, 1.5]. Counts are trajectories that failed; "
+                      "the bound is the one-sided 95% Clopper-Pearson upper bound.", body)]
+        crit = ["initial_feasibility", "recursive_feasibility", "state_constraints",
+                "input_constraints", "lyapunov_decrease", "value_decrease", "convergence"]
+        rows = [["design", "n"] + [c.replace("_", " ") for c in crit]]
+        for label, camp in plant["campaigns"].items():
+            skip = camp.settings.get("skip", ())
+            rows.append([label, camp.trajectories] + [
+                "n/a" if c in skip else f"{camp.failures[c]} (≤{camp.upper_bound(c):.2f})"
+                for c in crit])
+        small = body.clone("tiny", fontSize=6.5, leading=8)
+        rows = [[Paragraph(_esc(str(c)), small) for c in r] for r in rows]
+        t = Table(rows)
+        t.setStyle(TableStyle([("GRID", (0, 0), (-1, -1), 0.25, colors.grey)]))
         story += [t, Paragraph("Plant-level checks", h2), _check_table(plant["checks"], styles),
                   PageBreak()]
     story.append(Paragraph("Appendix: numbers", h1))

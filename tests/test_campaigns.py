@@ -142,3 +142,36 @@ def test_dask_local_cluster_gives_the_same_answer():
                       dashboard_address=None) as cluster, Client(cluster) as client:
         dist = run_campaign(spec(), X0, chunk_size=10, scheduler=client)
     assert dist.failures == local.failures and dist.worst_margins == local.worst_margins
+
+
+def test_nonlinear_plant_counterexample_is_reported_and_replayable():
+    """The quadcopter's linear certificates do not carry over to the nonlinear plant: from this
+    state in the product of the textbook terminal sets the gyroscopic coupling pushes the pitch
+    past 0.035 rad at step 7 and the x-problem becomes infeasible (found by a campaign)."""
+    from controllers.simulation import quad_constraint_sets
+    from reports.analysis import _make_merged, _make_nonlinear_plant
+
+    X, U = quad_constraint_sets()
+    spec_nl = CampaignSpec(partial(_make_merged, "textbook"), partial(_make_nonlinear_plant, None),
+                           X, U, steps=12)
+    x0 = np.array(CEX_NONLINEAR)
+    failed, fails = replay(spec_nl, {"initial_state": x0})
+    assert {"state_constraints", "recursive_feasibility"} <= failed
+    bad = next(f for f in fails if f["check"] == "state_constraints")
+    assert abs(np.asarray(bad["state"])[4]) > 0.035
+
+
+CEX_NONLINEAR = [
+    0.03671157016144119,
+    0.06377327005628643,
+    0.8276273829057642,
+    -0.015163278934896997,
+    -0.0017889850206044503,
+    -2.2076613945950836,
+    -0.9588171210794001,
+    0.261885995733758,
+    -1.493492411207563,
+    1.823930224282676,
+    0.09182738422302703,
+    -0.6203836948118495,
+]
