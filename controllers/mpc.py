@@ -191,6 +191,10 @@ class TrackingMPC:
     def target(self, r, d=None):
         return steady_state_target(self.system, self.C, [r], d)
 
+    def stage_cost(self, x, u, reference=None) -> float:
+        """Deviation stage cost ``(x - x_s)'Q(x - x_s) + (u - u_s)'R(u - u_s)``."""
+        return self.mpc.stage_cost(x, u, reference)
+
     def solve(self, x, reference=None) -> ControlResult:
         r = 0.0 if reference is None else float(np.ravel(reference)[0])
         try:

@@ -123,8 +123,11 @@ def _run_trajectory(ctrl, plant, spec: CampaignSpec, x0):
         nxt = ctrl.solve(x_next, spec.reference)
         steps += 1
         if spec.check_lyapunov and nxt.feasible and np.isfinite(res.value):
+            if not hasattr(ctrl, "stage_cost"):
+                raise TypeError(f"{type(ctrl).__name__} has no stage_cost(x, u, target): the "
+                                "Lyapunov check needs it (or set check_lyapunov=False)")
             ref = None if us is None else (xs, us)
-            ell = ctrl.stage_cost(x, u, ref) if hasattr(ctrl, "stage_cost") else 0.0
+            ell = ctrl.stage_cost(x, u, ref)
             dec = nxt.value - res.value + ell
             scale = max(1.0, abs(res.value))
             margin = -dec / scale

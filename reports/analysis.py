@@ -199,6 +199,54 @@ def nonlinear_campaigns(quick: bool, seed: int, workers: int = 1, scheduler=None
     return out
 
 
+def _make_tracking(name):
+    from controllers.mpc import TrackingMPC
+    from controllers.quadcopter import SUBSYSTEMS, Quadcopter
+    from controllers.simulation import TRACKING_TUNING
+
+    sub = next(s for s in SUBSYSTEMS if s.name == name)
+    return TrackingMPC(Quadcopter().subsystem(name), *TRACKING_TUNING[name], output=sub.output)
+
+
+def tracking_over_references(quick: bool, seed: int, workers: int = 1, scheduler=None) -> list:
+    """Tracking controllers (seed Table 2) over admissible references.
+
+    For each subsystem and each reference of a grid over the range the design is meant for
+    (positions -2..2 m, yaw -π/4..π/4): the steady-state target, the terminal certificate at
+    that target (shifted set ``x_s + Xf``, law ``u = u_s - K (x - x_s)``), and a campaign from
+    start states uniform on ``x_s + Xf`` tracking it.
+    """
+    from controllers.quadcopter import SUBSYSTEMS
+
+    checks = []
+    n = 8 if quick else 60
+    for sub in SUBSYSTEMS:
+        ctrl = _make_tracking(sub.name)
+        mpc = ctrl.mpc
+        span = np.pi / 4 if sub.name == "yaw" else 2.0
+        for j, r in enumerate(np.linspace(-span, span, 3 if quick else 5)):
+            xs, us, exact = ctrl.target(r)
+            cert = check_terminal_ingredients(ctrl.system, mpc.Q, mpc.R, mpc.K, mpc.P, mpc.Xf,
+                                              target=(xs, us), name=sub.name)
+            tag = f"tracking.r{j}"
+            for c in cert:
+                if c.id.startswith("stage_cost"):
+                    continue
+                checks.append(CheckResult(f"{tag}.{c.id}", c.subsystem, c.verdict, c.margin,
+                                          c.tolerance, c.counterexample,
+                                          {**c.details, "reference": float(r), "target_exact": exact}))
+            X0 = initial_states(mpc.Xf.translate(xs), n, seed=seed + j)
+            spec = CampaignSpec(partial(_make_tracking, sub.name), partial(_make_plant, ctrl.system),
+                                ctrl.system.X, ctrl.system.U, steps=40, target=(xs, us),
+                                reference=float(r), name=f"{sub.name}/tracking r={r:.3g}")
+            camp = run_campaign(spec, X0, workers=workers, scheduler=scheduler,
+                                chunk_size=max(4, n // 4))
+            checks.extend(CheckResult(f"{tag}.{c.id}", c.subsystem, c.verdict, c.margin,
+                                      c.tolerance, c.counterexample, {**c.details, "reference": float(r)})
+                          for c in camp.checks(sub.name))
+    return checks
+
+
 def analyse_quadcopter_plant(quick: bool, log=print, seed: int = 0, workers: int = 1,
                              scheduler=None, progress: bool = False) -> dict:
     from controllers.mpc import OffsetFreeMPC
@@ -239,6 +287,8 @@ def analyse_quadcopter_plant(quick: bool, log=print, seed: int = 0, workers: int
             statement=f"{label}: every controller problem solved along the path",
             counterexample={"infeasible_steps": m["infeasible_steps"]}))
     metrics["offset-free (bias -0.1)"]["initial_drop_m"] = float(zerr.min())
+    checks.extend(tracking_over_references(quick, seed, workers, scheduler))
+    log(f"  tracking over admissible references checked ({time.perf_counter() - t0:.1f} s)")
     camps = nonlinear_campaigns(quick, seed, workers, scheduler, progress)
     for label, camp in camps.items():
         key = label.split(" ")[0]
