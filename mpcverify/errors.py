@@ -19,7 +19,3 @@ class UnstableClosedLoopError(MpcVerifyError):
 
 class NotStabilizableError(MpcVerifyError):
     """``(A, B)`` is not stabilizable, or ``(A, Q^1/2)`` not detectable, for an LQR design."""
-
-
-class IterationLimitError(MpcVerifyError):
-    """Raised only where a caller asked for ``strict=True`` and an iteration hit its limit."""

@@ -156,3 +156,19 @@ def test_robust_oinf_absorbs_the_disturbance():
     assert res.converged and Xk.contains(O)
     assert O.contains(O.affine_map(ACL) + W)
     assert OINF.set.contains(O)
+
+
+def test_successor_and_admissible_targets():
+    from mpcverify import admissible_target_set, successor_set
+    from mpcverify.sets import pre_set_autonomous
+
+    S = OINF.set
+    suc = successor_set(SYS, S)
+    for x in S.vertices:
+        for u in (-1.0, 1.0):
+            assert suc.contains(SYS.A @ x + SYS.B @ [u])
+    assert pre_set_autonomous(S, ACL).contains(S)
+    T = admissible_target_set(SYS, K, S)
+    # the double integrator's only equilibria are x = (c, 0), u = 0: at most a segment
+    assert not T.is_full_dimensional and T.contains([0.0, 0.0, 0.0])
+    assert not T.contains([0.0, 1.0, 0.0])
