@@ -148,7 +148,7 @@ def max_positive_invariant(
             # The cap row a'x <= beta + 1 keeps the LP bounded (the iterate may be unbounded
             # early on); redundancy is decided below the cap, so the cap changes no verdict.
             an = a / nrm
-            res = lp.maximize(an, np.vstack([R, an]), np.r_[r, beta / nrm + 1.0], tol=tol)
+            res = lp.maximize_trusted(an, np.vstack([R, an]), np.append(r, beta / nrm + 1.0), tol=tol)
             lp_count += 1
             if res.status == lp.INFEASIBLE:
                 return SetResult(Polytope.empty(X.dim), name, k, True, tol, intermediates,

@@ -47,7 +47,7 @@ def _row_margin(D, rhs, S: Polytope, tol: Tolerance):
     A, b, Ae, be = S._raw_h()
     best, arg, status = np.inf, None, "optimal"
     for d, r in zip(D, rhs):
-        res = lp.maximize(d, A, b, Ae, be, tol)
+        res = lp.maximize_trusted(d, A, b, Ae, be, tol)
         if res.status == lp.UNBOUNDED:
             return -np.inf, None, "unbounded"
         if res.status != lp.OPTIMAL:

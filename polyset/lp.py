@@ -73,20 +73,27 @@ def _empty(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros((0, n)), np.zeros(0)
 
 
+def _row_norms(M) -> np.ndarray:
+    return np.maximum(np.sqrt(np.einsum("ij,ij->i", M, M)), 1e-300)
+
+
 def _violation(A, b, Ae, be, x) -> float:
     """Largest constraint violation of ``x``, on unit-normalized rows."""
     worst = 0.0
     if len(b):
-        norms = np.maximum(np.linalg.norm(A, axis=1), 1e-300)
-        worst = max(worst, float(np.max((A @ x - b) / norms)))
+        worst = max(worst, float(((A @ x - b) / _row_norms(A)).max()))
     if len(be):
-        norms = np.maximum(np.linalg.norm(Ae, axis=1), 1e-300)
-        worst = max(worst, float(np.max(np.abs(Ae @ x - be) / norms)))
+        worst = max(worst, float((np.abs(Ae @ x - be) / _row_norms(Ae)).max()))
     return worst
 
 
 def _scale(b, be) -> float:
-    return max(1.0, float(np.max(np.abs(b), initial=0.0)), float(np.max(np.abs(be), initial=0.0)))
+    s = 1.0
+    if len(b):
+        s = max(s, float(np.abs(b).max()))
+    if len(be):
+        s = max(s, float(np.abs(be).max()))
+    return s
 
 
 def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
@@ -117,10 +124,11 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
     eps = tol.bound(scale)
     if _violation(A, b, Ae, be, x) > eps:
         return None
-    if m and np.min(y) < -eps:
+    if m and y.min() < -eps:
         return None
-    cnorm = max(1.0, float(np.linalg.norm(c)))
-    if np.linalg.norm(C.T @ lam - c) > tol.absolute * cnorm:
+    cnorm = max(1.0, float(np.sqrt(c @ c)))
+    resid = C.T @ lam - c
+    if float(np.sqrt(resid @ resid)) > tol.absolute * cnorm:
         return None
     primal = float(c @ x)
     dual = float(b @ np.maximum(y, 0.0) + (be @ z if me else 0.0))
@@ -205,7 +213,24 @@ def maximize(
     for name, arr in (("c", c), ("A", A), ("b", b), ("Ae", Ae), ("be", be)):
         if not np.all(np.isfinite(arr)):
             raise InvalidInputError(f"LP data {name} contains NaN or Inf")
+    return _maximize_checked(c, A, b, Ae, be, tol)
 
+
+_NO_ROWS: dict = {}
+
+
+def maximize_trusted(c, A, b, Ae=None, be=None, tol: Tolerance | None = None) -> LPResult:
+    """:func:`maximize` for polyset's own callers, whose arrays are already validated
+    (finite, consistent shapes, at construction of the :class:`Polytope`). Same certificate."""
+    n = len(c)
+    if Ae is None:
+        if n not in _NO_ROWS:
+            _NO_ROWS[n] = (np.zeros((0, n)), np.zeros(0))
+        Ae, be = _NO_ROWS[n]
+    return _maximize_checked(np.asarray(c, float), A, b, Ae, be, resolve(tol))
+
+
+def _maximize_checked(c, A, b, Ae, be, tol: Tolerance) -> LPResult:
     fast = _try_daqp(c, A, b, Ae, be, tol)
     if fast is not None:
         return fast

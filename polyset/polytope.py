@@ -373,7 +373,7 @@ class Polytope:
         best, arg = np.inf, None
         QA, Qb, QAe, Qbe = Q._raw_h()
         for d, r in zip(D, rhs):
-            res = lp.maximize(d, QA, Qb, QAe, Qbe, Q.tol)
+            res = lp.maximize_trusted(d, QA, Qb, QAe, Qbe, Q.tol)
             if res.status == lp.INFEASIBLE:
                 return np.inf, None
             if res.status == lp.UNBOUNDED:
@@ -408,7 +408,7 @@ class Polytope:
             out = np.max(D @ self._V.T, axis=1)
         else:
             A, b, Ae, be = self._raw_h()
-            out = np.array([lp.maximize(di, A, b, Ae, be, self._tol).value for di in D])
+            out = np.array([lp.maximize_trusted(di, A, b, Ae, be, self._tol).value for di in D])
         return float(out[0]) if single else out
 
     def chebyshev_ball(self) -> tuple[np.ndarray, float]:

@@ -142,7 +142,7 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
         for i in range(len(b)):
             if i in implicit:
                 continue
-            res = lp.maximize(-A[i], A, b, Ae, be, tol)
+            res = lp.maximize_trusted(-A[i], A, b, Ae, be, tol)
             if res.status == lp.INFEASIBLE:
                 raise EmptySetError("the inequalities have no common point: the set is empty")
             if res.status == lp.OPTIMAL and -res.value >= b[i] - tol.bound(b[i]):
@@ -183,7 +183,7 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int) -> np
         others[i] = False
         Ai = np.vstack([A[others], A[i]])
         bi = np.r_[b[others], b[i] + 1.0]
-        res = lp.maximize(A[i], Ai, bi, Ae, be, tol)
+        res = lp.maximize_trusted(A[i], Ai, bi, Ae, be, tol)
         if res.status != lp.OPTIMAL:
             continue  # unbounded/odd: keep the row (never drop what is not proven redundant)
         if res.value <= b[i] + tol.bound(b[i]):
