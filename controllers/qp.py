@@ -73,7 +73,7 @@ class CondensedQP:
             return None, np.nan, DAQP_STATUS.get(flag, f"daqp_exitflag_{flag}"), time.perf_counter() - t0
         # Re-verify the solution against every constraint (unit rows: violations are distances).
         viol = (self.G @ U - upper).max()
-        if viol > self.tol.absolute + self.tol.relative * max(1.0, abs(upper).max()):
+        if viol > self.tol.bound(float(abs(upper).max())):
             return None, np.nan, f"verification_failed(violation={viol:.2e})", time.perf_counter() - t0
         return U, val, "optimal", time.perf_counter() - t0
 

@@ -77,11 +77,10 @@ def successor_set(system: LinearSystem, S: Polytope) -> Polytope:
 
 # ----------------------------------------------------------------------------- helpers
 def _rows(P: Polytope):
-    """Inequality rows of ``P`` with equalities written as two inequalities."""
-    A, b, Ae, be = P._minimal()
+    """Minimal inequality rows of a non-empty ``P`` (equalities as two inequalities)."""
     if P.is_empty:
         raise EmptySetError("the constraint set is empty")
-    return np.vstack([A, Ae, -Ae]), np.r_[b, be, -be]
+    return P.inequalities()
 
 
 def _spectral_radius(A) -> float:
@@ -201,7 +200,7 @@ def max_control_invariant(
         nxt = pre_set(system, omega) & omega
         if nxt.is_empty:
             return SetResult(nxt, name, k, True, tol, inter, {"reason": "C_inf is empty"})
-        nxt = Polytope(nxt.A, nxt.b, nxt.Ae, nxt.be, tol=tol)
+        nxt = nxt.with_tolerance(tol)
         if keep_intermediates:
             inter.append(nxt)
         gap, _ = nxt.containment_margin(omega)
@@ -250,8 +249,7 @@ def controllable_set(
             break
         try:
             nxt = pre_set(system, K) & system.X
-            if not nxt.is_empty:
-                nxt = Polytope(nxt.A, nxt.b, nxt.Ae, nxt.be, tol=tol)
+            nxt = nxt.with_tolerance(tol)
         except NumericalError as exc:
             reason = f"step {i + 1}: {exc}"
             break

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from polyset import Polytope, Tolerance, lp
+from polyset import Polytope, Tolerance
 from polyset.polytope import as_matrix
 from polyset.tolerance import resolve
 
@@ -42,26 +42,6 @@ from .system import LinearSystem
 
 
 # ----------------------------------------------------------------------------- helpers
-def _row_margin(D, rhs, S: Polytope, tol: Tolerance):
-    """``min_j (rhs_j - max_{x∈S} D_j x)`` and the maximizer of the worst row."""
-    A, b, Ae, be = S._raw_h()
-    best, arg, status = np.inf, None, "optimal"
-    for d, r in zip(D, rhs):
-        res = lp.maximize_trusted(d, A, b, Ae, be, tol)
-        if res.status == lp.UNBOUNDED:
-            return -np.inf, None, "unbounded"
-        if res.status != lp.OPTIMAL:
-            return np.nan, None, res.status
-        if r - res.value < best:
-            best, arg = r - res.value, res.x
-    return float(best), arg, status
-
-
-def _rows(P: Polytope):
-    A, b, Ae, be = P._minimal()
-    return np.vstack([A, Ae, -Ae]), np.r_[b, be, -be]
-
-
 def _faces(S: Polytope, tol: Tolerance):
     """Every non-empty face of a bounded ``S`` as a tuple of vertex indices (incl. ``S``)."""
     V = S.vertices
@@ -183,24 +163,24 @@ def check_terminal_ingredients(
     Xs = Xf.translate(xs)
 
     # 2. Xf (+ x_s) inside X, and the target in its interior
-    HX, hX = _rows(system.X)
-    mX, x_bad, st = _row_margin(HX, hX, Xs, tol)
+    HX, hX = system.X.inequalities()
+    mX, x_bad, st = Xs.row_margin(HX, hX)
     confirmed = x_bad is not None and not system.X.contains(x_bad)
     out.append(make_check("terminal.set_in_X", sub, mX, float(tol.bound(np.max(np.abs(hX), initial=1))),
                           statement="Xf ⊆ X" if target is None else "x_s + Xf ⊆ X",
                           counterexample={"x": x_bad} if x_bad is not None else None,
                           confirmed=confirmed, lp_status=st))
-    HF, hF = _rows(Xf)
+    HF, hF = Xf.inequalities()
     dist = float(np.min(hF)) if len(hF) else np.inf
     out.append(make_check("terminal.origin_interior", sub, dist - eps, 0.0,
                           statement="the origin (target) lies in the interior of Xf",
                           counterexample={"x": xs}))
 
     # 3. input admissibility of the local law
-    HU, hU = _rows(system.U)
+    HU, hU = system.U.inequalities()
     D = -(HU @ K)
     rhs = hU - HU @ us
-    mU, xu, st = _row_margin(D, rhs, Xf, tol)
+    mU, xu, st = Xf.row_margin(D, rhs)
     confirmed = xu is not None and not system.U.contains(us - K @ xu)
     out.append(make_check(
         "terminal.input_admissible", sub, mU, float(tol.bound(np.max(np.abs(hU), initial=1))),
@@ -210,7 +190,7 @@ def check_terminal_ingredients(
 
     # 4. invariance
     shrink = system.W.support(HF) if system.W is not None else np.zeros(len(hF))
-    mI, xi, st = _row_margin(HF @ AK, hF - shrink, Xf, tol)
+    mI, xi, st = Xf.row_margin(HF @ AK, hF - shrink)
     if xi is not None:
         x_next = AK @ xi
         confirmed = not Xf.contains(x_next) if system.W is None else True

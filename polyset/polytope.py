@@ -361,26 +361,50 @@ class Polytope:
         h = Q.support(D)
         return bool(np.all(h <= rhs + self._tol.bound(rhs)))
 
+    def inequalities(self, minimal: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, g)`` with ``P = {x : G x <= g}``: the equalities written as two inequalities.
+
+        ``minimal=False`` uses the stored (normalized, possibly redundant) rows and skips the
+        redundancy removal.
+        """
+        A, b, Ae, be = self._minimal() if minimal else self._raw_h()
+        return np.vstack([A, Ae, -Ae]), np.concatenate([b, be, -be])
+
+    def row_margin(self, D, rhs) -> tuple[float, np.ndarray | None, str]:
+        """``min_j (rhs_j - h_P(D_j))``, a point of ``P`` attaining the worst row, the LP status.
+
+        The margin is ``inf`` for an empty ``P``, ``-inf`` when some ``D_j`` is unbounded over
+        ``P`` (then no point is returned), ``nan`` if an LP was not solved.
+        """
+        A, b, Ae, be = self._raw_h()
+        best, arg = np.inf, None
+        for d, r in zip(np.atleast_2d(D), np.atleast_1d(rhs)):
+            res = lp.maximize_trusted(d, A, b, Ae, be, self._tol)
+            if res.status == lp.INFEASIBLE:
+                return np.inf, None, res.status
+            if res.status == lp.UNBOUNDED:
+                return -np.inf, None, res.status
+            if r - res.value < best:
+                best, arg = r - res.value, res.x
+        return float(best), arg, lp.OPTIMAL
+
     def containment_margin(self, Q: Polytope) -> tuple[float, np.ndarray | None]:
         """Signed margin of ``Q ⊆ P``: ``min_i (b_i - h_Q(a_i))`` and a worst point of ``Q``.
 
         Margin ``>= 0`` means contained; the returned point of ``Q`` attains the worst row
         (``None`` when ``Q`` is empty or the support is unbounded).
         """
-        A, b, Ae, be = self._raw_h()
-        D = np.vstack([A, Ae, -Ae])
-        rhs = np.r_[b, be, -be]
-        best, arg = np.inf, None
-        QA, Qb, QAe, Qbe = Q._raw_h()
-        for d, r in zip(D, rhs):
-            res = lp.maximize_trusted(d, QA, Qb, QAe, Qbe, Q.tol)
-            if res.status == lp.INFEASIBLE:
-                return np.inf, None
-            if res.status == lp.UNBOUNDED:
-                return -np.inf, None
-            if r - res.value < best:
-                best, arg = r - res.value, res.x
-        return float(best), arg
+        G, g = self.inequalities(minimal=False)
+        margin, x, _ = Q.row_margin(G, g)
+        return margin, x
+
+    def with_tolerance(self, tol: Tolerance) -> Polytope:
+        """The same set judged with ``tol``; computed representations are kept (no new LPs)."""
+        P = Polytope.__new__(Polytope)
+        for slot in Polytope.__slots__:
+            object.__setattr__(P, slot, getattr(self, slot))
+        P._tol = resolve(tol)
+        return P
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, Polytope):

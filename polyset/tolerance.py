@@ -47,6 +47,8 @@ class Tolerance:
 
     def bound(self, scale: float | np.ndarray = 1.0) -> np.ndarray | float:
         """Tolerance on a slack whose row has offset ``scale`` (after row normalization)."""
+        if isinstance(scale, (float, int, np.floating)):
+            return self.absolute + self.relative * max(1.0, abs(float(scale)))
         return self.absolute + self.relative * np.maximum(1.0, np.abs(scale))
 
     def same_normal(self, a1: np.ndarray, a2: np.ndarray, scale: float = 1.0) -> bool:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import datetime as _dt
 import platform
 import time
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -25,6 +26,11 @@ from mpcverify.terminal import check_terminal_ingredients
 from polyset import DEFAULT
 
 from .config import AnalysisConfig, SubsystemSpec
+
+
+def _prefixed(checks, prefix: str, **details) -> list[CheckResult]:
+    """The same checks with ids ``prefix.<id>`` (and extra ``details``)."""
+    return [replace(c, id=f"{prefix}.{c.id}", details={**c.details, **details}) for c in checks]
 
 
 def _make_mpc(system, Q, R, N, variant):
@@ -92,9 +98,7 @@ def analyse_subsystem(spec: SubsystemSpec, *, quick: bool, samples: int, steps: 
     for variant in spec.terminal_costs:
         Pf = spec.Q if variant == "seed" else P
         cert = check_terminal_ingredients(sysk, spec.Q, spec.R, K, Pf, term.set, name=name)
-        cert = [CheckResult(f"{variant}.{c.id}", c.subsystem, c.verdict, c.margin, c.tolerance,
-                            c.counterexample, c.details) for c in cert]
-        checks.extend(cert)
+        checks.extend(_prefixed(cert, variant))
         # campaigns: start states sampled uniformly from the computed (inner) feasible set
         start_set = feas.set
         X0 = initial_states(start_set, samples, seed=seed)
@@ -102,9 +106,7 @@ def analyse_subsystem(spec: SubsystemSpec, *, quick: bool, samples: int, steps: 
                              partial(_make_plant, sysk), sysk.X, sysk.U, steps=steps,
                              name=f"{name}/{variant}")
         camp = run_campaign(cspec, X0, workers=workers, scheduler=scheduler, progress=progress)
-        cchecks = [CheckResult(f"{variant}.{c.id}", c.subsystem, c.verdict, c.margin, c.tolerance,
-                               c.counterexample, c.details) for c in camp.checks(name)]
-        checks.extend(cchecks)
+        checks.extend(_prefixed(camp.checks(name), variant))
         # regulation run from the start states
         ctrl = _make_mpc(sysk, spec.Q, spec.R, spec.N, variant)
         runs = []
@@ -229,21 +231,15 @@ def tracking_over_references(quick: bool, seed: int, workers: int = 1, scheduler
             cert = check_terminal_ingredients(ctrl.system, mpc.Q, mpc.R, mpc.K, mpc.P, mpc.Xf,
                                               target=(xs, us), name=sub.name)
             tag = f"tracking.r{j}"
-            for c in cert:
-                if c.id.startswith("stage_cost"):
-                    continue
-                checks.append(CheckResult(f"{tag}.{c.id}", c.subsystem, c.verdict, c.margin,
-                                          c.tolerance, c.counterexample,
-                                          {**c.details, "reference": float(r), "target_exact": exact}))
+            checks.extend(_prefixed([c for c in cert if not c.id.startswith("stage_cost")], tag,
+                                    reference=float(r), target_exact=exact))
             X0 = initial_states(mpc.Xf.translate(xs), n, seed=seed + j)
             spec = CampaignSpec(partial(_make_tracking, sub.name), partial(_make_plant, ctrl.system),
                                 ctrl.system.X, ctrl.system.U, steps=40, target=(xs, us),
                                 reference=float(r), name=f"{sub.name}/tracking r={r:.3g}")
             camp = run_campaign(spec, X0, workers=workers, scheduler=scheduler,
                                 chunk_size=max(4, n // 4))
-            checks.extend(CheckResult(f"{tag}.{c.id}", c.subsystem, c.verdict, c.margin,
-                                      c.tolerance, c.counterexample, {**c.details, "reference": float(r)})
-                          for c in camp.checks(sub.name))
+            checks.extend(_prefixed(camp.checks(sub.name), tag, reference=float(r)))
     return checks
 
 
@@ -292,8 +288,7 @@ def analyse_quadcopter_plant(quick: bool, log=print, seed: int = 0, workers: int
     camps = nonlinear_campaigns(quick, seed, workers, scheduler, progress)
     for label, camp in camps.items():
         key = label.split(" ")[0]
-        checks.extend(CheckResult(f"nonlinear_campaign.{key}.{c.id.split('.', 1)[1]}", "quadcopter",
-                                  c.verdict, c.margin, c.tolerance, c.counterexample, c.details)
+        checks.extend(replace(c, id=f"nonlinear_campaign.{key}.{c.id.split('.', 1)[1]}")
                       for c in camp.checks("quadcopter"))
     log(f"  nonlinear plant: campaigns done ({time.perf_counter() - t0:.1f} s)")
     return {"quad": quad, "checks": checks, "flights": flights, "metrics": metrics,

@@ -135,8 +135,6 @@ def _sets(cfg, path, log) -> int:
         out["subsystems"][spec.name] = {"A": s.A.tolist(), "B": s.B.tolist(), "sets": [
             {"name": "terminal_set", **term.to_dict()},
             {"name": "feasible_set", **feas.to_dict(), "horizon": spec.N}]}
-        for d in out["subsystems"][spec.name]["sets"]:
-            d["name"] = d["name"] if d["name"] in ("terminal_set", "feasible_set") else d["name"]
     _write_json(out, path)
     return 0
 
