@@ -24,7 +24,7 @@ A result that can be neither certified nor confirmed raises :class:`SolverError`
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import daqp
 import numpy as np
@@ -36,8 +36,7 @@ from .tolerance import Tolerance, resolve
 OPTIMAL, INFEASIBLE, UNBOUNDED = "optimal", "infeasible", "unbounded"
 
 
-@dataclass(frozen=True)
-class LPResult:
+class LPResult(NamedTuple):
     """Outcome of :func:`maximize`.
 
     ``status`` is ``"optimal"``, ``"infeasible"`` or ``"unbounded"``; ``value`` is the optimal
@@ -87,16 +86,47 @@ def _violation(A, b, Ae, be, x) -> float:
     return worst
 
 
-def _scale(b, be) -> float:
-    s = 1.0
-    if len(b):
-        s = max(s, float(np.abs(b).max()))
-    if len(be):
-        s = max(s, float(np.abs(be).max()))
-    return s
+def _feasible(A, b, Ae, be, x, tol: Tolerance) -> bool:
+    """Whether ``x`` satisfies every row to the policy's bound for that row."""
+    if len(b) and np.any((A @ x - b) / _row_norms(A) > tol.bound(b)):
+        return False
+    return not (len(be) and np.any(np.abs(Ae @ x - be) / _row_norms(Ae) > tol.bound(be)))
 
 
-def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
+_CACHE_LOWER: dict[int, np.ndarray] = {}
+_CACHE_SENSE: dict[int, np.ndarray] = {}
+_CACHE_HZERO: dict[int, np.ndarray] = {}
+
+
+def _cached(cache: dict, key: int, make):
+    # Constant DAQP inputs, built once per size (DAQP reads them and never writes them;
+    # ``test_lp_leaves_cached_inputs_untouched`` checks that).
+    arr = cache.get(key)
+    if arr is None:
+        arr = cache[key] = make()
+    return arr
+
+
+def _writable(M) -> np.ndarray:
+    # DAQP needs writable C-contiguous float buffers (polyset's own arrays are read-only).
+    if M.flags.writeable and M.flags.c_contiguous and M.dtype == np.float64:
+        return M
+    return np.array(M, dtype=float, order="C")
+
+
+def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPResult | None:
+    """DAQP's answer with its certificate, or ``None`` when it cannot be certified.
+
+    The certificate, each part on the scale of the policy (:mod:`polyset.tolerance`):
+
+    * primal: every row ``(a_i x - b_i) / ||a_i|| <= tol.bound(b_i)`` (equalities in ``|.|``);
+    * dual sign: ``y >= -absolute * max(1, ||c||)``;
+    * stationarity: ``||A'y + Ae'z - c|| <= absolute * max(1, ||c||)``;
+    * gap: ``|b'y + be'z - c'x| <= absolute + relative * max(1, |c'x|, sum_i |b_i y_i|)``.
+
+    ``unit_rows`` is the caller's promise that every row of ``A`` and ``Ae`` has unit norm
+    (the primal check then needs no row norms).
+    """
     n = len(c)
     m, me = len(b), len(be)
     if m + me == 0:
@@ -107,33 +137,46 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
         lower = np.concatenate([np.full(m, -1e30), be])
         sense = np.concatenate([np.zeros(m, np.int32), np.full(me, 5, np.int32)])
     else:
-        C, upper, lower, sense = A, b, np.full(m, -1e30), np.zeros(m, np.int32)
+        C, upper = _writable(A), _writable(b)
+        lower = _cached(_CACHE_LOWER, m, lambda: np.full(m, -1e30))
+        sense = _cached(_CACHE_SENSE, m, lambda: np.zeros(m, np.int32))
     stats.daqp += 1
-    # DAQP needs writable C-contiguous buffers (polyset's own arrays are read-only).
     x, _, flag, info = daqp.solve(
-        np.zeros((n, n)), np.array(-c), np.array(C, order="C"), np.array(upper),
-        np.array(lower), np.array(sense, dtype=np.int32),
+        _cached(_CACHE_HZERO, n, lambda: np.zeros((n, n))), -c, C, upper, lower, sense,
         eps_prox=1e-2, primal_tol=tol.lp, iter_limit=5000,
     )
     if flag != 1:
         return None
-    x = np.asarray(x, dtype=float)
-    lam = np.asarray(info["lam"], dtype=float)
-    y, z = lam[:m], lam[m:]
-    scale = _scale(b, be)
-    eps = tol.bound(scale)
-    if _violation(A, b, Ae, be, x) > eps:
+    lam = info["lam"]
+    r = C @ x - upper
+    if me:
+        r[m:] = np.abs(r[m:])
+    # The smallest per-row bound is absolute + relative; only a row beyond it needs its own.
+    if r.max() > (tol.absolute + tol.relative if unit_rows else 0.0):
+        if not unit_rows:
+            r = r / _row_norms(C)
+        if np.any(r > tol.absolute + tol.relative * np.maximum(1.0, np.abs(upper))):
+            return None
+    cc = float(c @ c)
+    cnorm = 1.0 if cc <= 1.0 else cc ** 0.5
+    dual_tol = tol.absolute * cnorm
+    y_min = float(lam.min() if not me else lam[:m].min(initial=0.0))
+    if y_min < -dual_tol:
         return None
-    if m and y.min() < -eps:
-        return None
-    cnorm = max(1.0, float(np.sqrt(c @ c)))
     resid = C.T @ lam - c
-    if float(np.sqrt(resid @ resid)) > tol.absolute * cnorm:
+    if float(resid @ resid) > dual_tol * dual_tol:
         return None
+    if y_min < 0.0:  # the dual bound uses y >= 0 only
+        lam = lam.copy()
+        lam[:m] = np.maximum(lam[:m], 0.0)
     primal = float(c @ x)
-    dual = float(b @ np.maximum(y, 0.0) + (be @ z if me else 0.0))
-    if abs(dual - primal) > tol.bound(max(abs(primal), cnorm * scale)):
-        return None
+    gap = abs(float(upper @ lam) - primal)
+    if gap > tol.absolute + tol.relative * max(1.0, abs(primal)):
+        # Judge the gap on the size of the terms of b'y (their cancellation is rounding).
+        finite = np.abs(upper) < 1e29  # rows at DAQP's infinity are absent
+        terms = float(np.abs(upper[finite]) @ np.abs(lam[finite]))
+        if gap > tol.absolute + tol.relative * max(1.0, abs(primal), terms):
+            return None
     return LPResult(OPTIMAL, primal, x, "daqp")
 
 
@@ -163,7 +206,7 @@ def _feasible_point(A, b, Ae, be, tol: Tolerance) -> np.ndarray | None:
     res = _highs(np.zeros(n), A, b, Ae, be, tol, presolve=False)
     if res.status == 0:
         x = np.asarray(res.x)
-        if _violation(A, b, Ae, be, x) <= tol.bound(_scale(b, be)):
+        if _feasible(A, b, Ae, be, x, tol):
             return x
         raise SolverError("HiGHS returned a feasible point that violates the constraints",
                           status=f"violation {_violation(A, b, Ae, be, x):.3e}")
@@ -219,26 +262,28 @@ def maximize(
 _NO_ROWS: dict = {}
 
 
-def maximize_trusted(c, A, b, Ae=None, be=None, tol: Tolerance | None = None) -> LPResult:
+def maximize_trusted(c, A, b, Ae=None, be=None, tol: Tolerance | None = None, *,
+                     unit_rows: bool = False) -> LPResult:
     """:func:`maximize` for polyset's own callers, whose arrays are already validated
-    (finite, consistent shapes, at construction of the :class:`Polytope`). Same certificate."""
+    (finite, consistent shapes, at construction of the :class:`Polytope`). Same certificate;
+    ``unit_rows`` promises unit-norm rows (the certificate then needs no row norms)."""
     n = len(c)
     if Ae is None:
         if n not in _NO_ROWS:
             _NO_ROWS[n] = (np.zeros((0, n)), np.zeros(0))
         Ae, be = _NO_ROWS[n]
-    return _maximize_checked(np.asarray(c, float), A, b, Ae, be, resolve(tol))
+    return _maximize_checked(np.asarray(c, float), A, b, Ae, be, resolve(tol), unit_rows)
 
 
-def _maximize_checked(c, A, b, Ae, be, tol: Tolerance) -> LPResult:
-    fast = _try_daqp(c, A, b, Ae, be, tol)
+def _maximize_checked(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPResult:
+    fast = _try_daqp(c, A, b, Ae, be, tol, unit_rows)
     if fast is not None:
         return fast
 
     res = _highs(c, A, b, Ae, be, tol, presolve=True)
     if res.status == 0:
         x = np.asarray(res.x)
-        if _violation(A, b, Ae, be, x) <= tol.bound(_scale(b, be)):
+        if _feasible(A, b, Ae, be, x, tol):
             return LPResult(OPTIMAL, float(c @ x), x, "highs")
     # Anything else is confirmed independently: feasibility first, then boundedness.
     x0 = _feasible_point(A, b, Ae, be, tol)
@@ -249,7 +294,7 @@ def _maximize_checked(c, A, b, Ae, be, tol: Tolerance) -> LPResult:
     res = _highs(c, A, b, Ae, be, tol, presolve=False)
     if res.status == 0:
         x = np.asarray(res.x)
-        if _violation(A, b, Ae, be, x) <= tol.bound(_scale(b, be)):
+        if _feasible(A, b, Ae, be, x, tol):
             return LPResult(OPTIMAL, float(c @ x), x, "highs")
     raise SolverError("LP not solved by DAQP nor HiGHS", status=getattr(res, "message", None))
 
@@ -264,7 +309,11 @@ def chebyshev_ball(A, b, Ae=None, be=None, tol: Tolerance | None = None):
     """
     tol = resolve(tol)
     A = np.asarray(A, float)
-    b = np.asarray(b, float)
+    b = np.asarray(b, float).ravel()
+    if A.ndim != 2 or len(A) != len(b):
+        raise InvalidInputError(f"A must be m x n with m = len(b); got {A.shape} and {b.shape}")
+    if not (np.isfinite(A).all() and np.isfinite(b).all()):
+        raise InvalidInputError("Chebyshev-ball data contains NaN or Inf")
     n = A.shape[1]
     norms = np.linalg.norm(A, axis=1)
     Ae_ = None if Ae is None or len(Ae) == 0 else np.asarray(Ae, float)
@@ -273,10 +322,17 @@ def chebyshev_ball(A, b, Ae=None, be=None, tol: Tolerance | None = None):
         N = np.linalg.svd(Ae_)[2][np.linalg.matrix_rank(Ae_):].T  # basis of null(Ae)
         norms = np.linalg.norm(A @ N @ N.T, axis=1)
     cap = 1e9
-    Aub = np.vstack([np.c_[A, norms], np.r_[np.zeros(n), 1.0][None, :]])
-    bub = np.r_[b, cap]
-    Aeq = None if Ae_ is None else np.c_[Ae_, np.zeros(len(Ae_))]
-    res = maximize(np.r_[np.zeros(n), 1.0], Aub, bub, Aeq, None if Ae_ is None else be, tol)
+    Aub = np.zeros((len(b) + 1, n + 1))
+    Aub[:-1, :n], Aub[:-1, n], Aub[-1, n] = A, norms, 1.0
+    bub = np.append(b, cap)
+    objective = np.zeros(n + 1)
+    objective[n] = 1.0
+    if Ae_ is None:
+        res = _maximize_checked(objective, Aub, bub, *_empty(n + 1), tol)
+    else:
+        Aeq = np.zeros((len(Ae_), n + 1))
+        Aeq[:, :n] = Ae_
+        res = _maximize_checked(objective, Aub, bub, Aeq, np.asarray(be, float), tol)
     if res.status == INFEASIBLE:
         return np.full(n, np.nan), -np.inf
     if res.status != OPTIMAL:

@@ -17,8 +17,7 @@ Cheap decisions come first and LPs are spent only on rows nothing else decides:
 2. a Chebyshev ball gives an interior point ``c``; *ray shooting* from ``c`` along the row
    normals and random directions certifies the rows it first hits as non-redundant;
 3. every undecided row ``i`` gets one LP ``max a_i x`` over the other current rows (row ``i``
-   relaxed by 1 to keep it bounded): it is redundant iff the maximum is ``<= b_i + tol``; the
-   LP optimum also shoots one more certifying ray.
+   relaxed by 1 to keep it bounded): it is redundant iff the maximum is ``<= b_i + tol``.
 """
 
 from __future__ import annotations
@@ -29,39 +28,42 @@ from . import lp
 from .errors import EmptySetError
 from .tolerance import Tolerance, group_equal_rows, normalize_rows, resolve
 
+_NO_BOUND = 1e30  # DAQP's infinity
+
 
 def _canonical_order(A: np.ndarray, b: np.ndarray):
     if len(b) <= 1:
         return A, b
-    keys = np.round(np.c_[A, b], 9)
+    keys = np.round(np.column_stack([A, b]), 9)
     order = np.lexsort(keys.T[::-1])
     return A[order], b[order]
 
 
 def _dedupe_parallel(A, b, tol: Tolerance):
-    """Drop parallel duplicates (keep the tightest); return also opposite pairs."""
+    """Drop parallel duplicates (keep the tightest); return also opposite pairs.
+
+    One grouping of the normals of ``[A; -A]`` finds both: rows ``i``, ``j`` with the same
+    label among the first half are parallel, row ``i`` and ``m + j`` sharing one are opposite.
+    """
     m = len(b)
     if m == 0:
         return A, b, []
     scale = float(np.max(np.abs(b), initial=1.0))
-    labels = group_equal_rows(A, b, tol, normals_only=True)
-    keep = []
-    for lab in np.unique(labels):
-        members = np.flatnonzero(labels == lab)
-        keep.append(members[int(np.argmin(b[members]))])
-    keep = np.sort(np.array(keep))
+    labels = group_equal_rows(np.vstack([A, -A]), np.concatenate([b, b]), tol, normals_only=True)
+    own, negated = labels[:m], labels[m:]
+    # Keep the tightest row of each group of parallel rows.
+    order = np.lexsort((b, own))
+    first = np.ones(m, bool)
+    first[1:] = own[order][1:] != own[order][:-1]
+    keep = np.sort(order[first])
+    owner = {int(own[k]): new for new, k in enumerate(keep)}
+    cand = [(owner.get(int(negated[k]), -1), new) for new, k in enumerate(keep)]
     A, b = A[keep], b[keep]
-    # Opposite pairs: the same grouping on the rows and their negatives.
-    both = np.vstack([A, -A])
-    lab2 = group_equal_rows(both, np.r_[b, b], tol, normals_only=True)
-    pairs = []
-    m2 = len(b)
-    for i in range(m2):
-        partners = np.flatnonzero(lab2[m2:] == lab2[i])
-        for j in partners:
-            if j > i and tol.same_normal(A[i], -A[j], scale):
-                pairs.append((i, int(j)))
-    return A, b, pairs
+    cand = np.array([(i, j) for i, j in cand if 0 <= i < j], dtype=int).reshape(-1, 2)
+    if len(cand) == 0:
+        return A, b, []
+    ok = tol.same_normal_mask(A[cand[:, 0]], -A[cand[:, 1]], scale)
+    return A, b, [tuple(map(int, p)) for p in cand[ok]]
 
 
 def _reduce_equalities(Ae, be, tol: Tolerance):
@@ -88,30 +90,67 @@ def _qr_pivot(M):
     return Q, R, perm
 
 
-def _ray_shoot(A, b, center, directions):
-    """Rows first hit by rays ``center + t d`` (unique minimizer only)."""
+def _ray_shoot(A, b, center, directions) -> set[int]:
+    """Rows first hit by the rays ``center + t d`` (``t > 0``; a unique first hit only).
+
+    A row hit first by a ray from an interior point is a facet: the point just past the hit
+    satisfies every other row and violates that one.
+    """
     slack = b - A @ center
-    AD = A @ directions.T  # (m, k)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        T = np.where(AD > 1e-12, slack[:, None] / AD, np.inf)
-    hits = set()
+    AD = directions @ A.T  # (k, m)
+    T = np.full(AD.shape, np.inf)
+    np.divide(slack, AD, out=T, where=AD > 1e-12)
+    k = len(directions)
     if T.size == 0:
-        return hits
-    cols = np.arange(T.shape[1])
-    if len(b) > 1:
-        part = np.argpartition(T, 1, axis=0)
-        first, second = part[0], part[1]
-        t1, t2 = T[first, cols], T[second, cols]
-    else:
-        first = np.zeros(T.shape[1], int)
-        t1, t2 = T[0], np.full(T.shape[1], np.inf)
+        return set()
+    rows = np.arange(k)
+    first = T.argmin(axis=1)
+    t1 = T[rows, first]
+    T[rows, first] = np.inf
+    t2 = T.min(axis=1) if T.shape[1] > 1 else np.full(k, np.inf)
     ok = np.isfinite(t1) & (t2 > t1 * (1 + 1e-9) + 1e-12)
-    hits.update(first[ok].tolist())
-    return hits
+    return set(np.unique(first[ok]).tolist())
 
 
-def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed: int = 0):
-    """Minimal, canonical ``(A, b, Ae, be)``; raises :class:`EmptySetError` if the set is empty."""
+_GAUSSIAN: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _gaussian(count: int, n: int, seed: int) -> np.ndarray:
+    """A fixed ``count x n`` standard normal sample per seed (reproducible rays, drawn once)."""
+    key = (n, seed)
+    G = _GAUSSIAN.get(key)
+    if G is None or len(G) < count:
+        G = _GAUSSIAN[key] = np.random.default_rng(seed).normal(size=(max(count, 512), n))
+    return G[:count]
+
+
+def _dikin_directions(A, b, center, proj, count: int, seed: int) -> np.ndarray:
+    """Random directions shaped like the set around ``center``.
+
+    The Dikin ellipsoid ``{d : sum_i (a_i d / s_i)^2 <= 1}``, ``s = b - A center``, lies in the
+    set and follows its shape; directions ``d = H^{-1/2} g`` (``H = A' diag(s^-2) A``,
+    ``g`` Gaussian) reach the facets of long, thin sets that isotropic rays miss.
+    """
+    n = A.shape[1]
+    s = np.maximum(b - A @ center, 1e-12)
+    Hd = proj @ (A.T @ (A / (s * s)[:, None])) @ proj
+    lam, V = np.linalg.eigh(Hd)
+    top = float(lam.max(initial=0.0))
+    G = _gaussian(count, n, seed + 1)
+    if top <= 0.0:
+        return G @ proj
+    inv_sqrt = np.where(lam > 1e-12 * top, 1.0 / np.sqrt(np.maximum(lam, 1e-300)), 0.0)
+    return (G * inv_sqrt) @ V.T
+
+
+def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed: int = 0,
+                 ray_targets=None):
+    """Minimal, canonical ``(A, b, Ae, be)``; raises :class:`EmptySetError` if the set is empty.
+
+    ``ray_targets`` (optional, k x n) are points a caller already has around the set, such as
+    the optimizers of earlier LPs: step 2 also shoots a ray toward each of them. They only
+    steer where rays go; any point is a valid target.
+    """
     tol = resolve(tol)
     A = np.asarray(A, float)
     b = np.asarray(b, float)
@@ -159,12 +198,13 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
     m = len(b)
     if m == 0:
         return A, b, Ae, be
-    keep = _irredundant_rows(A, b, Ae, be, center, tol, rng_seed)
+    keep = _irredundant_rows(A, b, Ae, be, center, tol, rng_seed, ray_targets)
     A, b = _canonical_order(A[keep], b[keep])
     return A, b, Ae, be
 
 
-def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int) -> np.ndarray:
+def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
+                      ray_targets=None) -> np.ndarray:
     m, n = A.shape
     if len(be):
         # Shoot inside the affine hull only.
@@ -172,23 +212,28 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int) -> np
         proj = N @ N.T
     else:
         proj = np.eye(n)
-    rng = np.random.default_rng(rng_seed)
-    dirs = np.vstack([A @ proj, rng.normal(size=(2 * n + 8, n)) @ proj])
+    # Rays along the row normals and isotropic directions first; rays shaped by the Dikin
+    # ellipsoid (and toward the caller's targets) only while rows remain undecided.
+    dirs = np.vstack([A, _gaussian(2 * n + 8, n, rng_seed)]) @ proj
     certain = _ray_shoot(A, b, center, dirs)
+    if len(certain) < m:
+        more = [_dikin_directions(A, b, center, proj, int(min(256, max(64, 2 * m))), rng_seed)]
+        if ray_targets is not None and len(ray_targets):
+            more.append((np.asarray(ray_targets, float) - center) @ proj)
+        certain |= _ray_shoot(A, b, center, np.vstack(more))
     alive = np.ones(m, bool)
+    # Dropped rows stay in the LP with offset 1e30, which DAQP treats as no bound: a row found
+    # redundant must not help certify another (two rows may each imply the other).
+    A_lp = np.ascontiguousarray(A)
+    b_lp = np.array(b, dtype=float)
     for i in range(m):
         if i in certain:
             continue
-        others = alive.copy()
-        others[i] = False
-        Ai = np.vstack([A[others], A[i]])
-        bi = np.r_[b[others], b[i] + 1.0]
-        res = lp.maximize_trusted(A[i], Ai, bi, Ae, be, tol)
-        if res.status != lp.OPTIMAL:
-            continue  # unbounded/odd: keep the row (never drop what is not proven redundant)
-        if res.value <= b[i] + tol.bound(b[i]):
+        b_lp[i] = b[i] + 1.0  # row i relaxed by 1: the LP stays bounded, the verdict is below it
+        res = lp.maximize_trusted(A[i], A_lp, b_lp, Ae, be, tol, unit_rows=True)
+        if res.status == lp.OPTIMAL and res.value <= b[i] + tol.bound(b[i]):
             alive[i] = False
-        else:
-            hit = _ray_shoot(A, b, center, (res.x - center)[None, :])
-            certain |= {j for j in hit if alive[j]}
+            b_lp[i] = _NO_BOUND
+        else:  # not redundant, or unbounded/odd: keep it (never drop what is not proven redundant)
+            b_lp[i] = b[i]
     return np.flatnonzero(alive)

@@ -96,14 +96,22 @@ def group_equal_rows(A: np.ndarray, b: np.ndarray, tol: Tolerance | None = None,
     labels = np.arange(m)
     if m <= 1:
         return labels
-    keys = np.round(A if normals_only else np.c_[A, b], 7)
+    keys = np.round(A if normals_only else np.column_stack([A, b]), 7)
     order = np.lexsort(keys.T[::-1])
-    scale = float(np.max(np.abs(b), initial=1.0))
-    for prev, cur in zip(order[:-1], order[1:]):
-        same = (tol.same_normal(A[prev], A[cur], scale) if normals_only
-                else tol.same_hyperplane(A[prev], b[prev], A[cur], b[cur]))
-        if same:
-            labels[cur] = labels[prev]
+    As, bs = A[order], b[order]
+    drift = np.linalg.norm(As[1:] - As[:-1], axis=1)
+    if normals_only:
+        scale = max(1.0, float(np.max(np.abs(b), initial=1.0)))
+        same = drift * scale <= tol.absolute + tol.relative * scale
+    else:  # same_hyperplane, pair by pair, vectorized
+        scale = np.maximum(1.0, np.maximum(np.abs(bs[1:]), np.abs(bs[:-1])))
+        bound = tol.absolute + tol.relative * scale
+        same = (drift * scale <= bound) & (np.abs(bs[1:] - bs[:-1]) <= bound)
+    new_group = np.ones(m, bool)
+    new_group[1:] = ~same
+    group = np.cumsum(new_group) - 1  # group number along the sorted order
+    starts = np.flatnonzero(new_group)  # sorted position of each group's first row
+    labels[order] = order[starts][group]
     return labels
 
 

@@ -153,3 +153,30 @@ def test_volume_after_a_failed_enumeration_is_not_reported():
     must raise instead of reporting a number."""
     with pytest.raises(UnboundedSetError):
         Polytope(np.array([[1.0, 1.0], [-1.0, 1.0]]), [1.0, 1.0]).volume()
+
+
+def test_lp_leaves_cached_inputs_untouched():
+    """The LP layer hands DAQP constant arrays (zero Hessian, lower bounds, senses) built once
+    per size; they must come back unchanged however the LP ends."""
+    from polyset import lp
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(12, 3))
+    for b in (np.ones(12), -np.ones(12)):  # a bounded LP, then an infeasible one
+        for c in rng.normal(size=(4, 3)):
+            lp.maximize(c, A, b)
+    for cache, value in ((lp._CACHE_LOWER, -1e30), (lp._CACHE_SENSE, 0), (lp._CACHE_HZERO, 0.0)):
+        for arr in cache.values():
+            assert np.all(arr == value)
+
+
+def test_lp_certificate_judges_each_row_on_its_own_scale():
+    """One row with a huge offset (the Chebyshev-ball cap, 1e9) must not loosen the check of
+    the others: the ball must lie inside every small row to the absolute tolerance."""
+    from polyset import lp
+
+    A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    b = np.array([1e-3, 1e-3, 1.0, 1.0])
+    c, r = lp.chebyshev_ball(A, b)
+    assert r == pytest.approx(1e-3, abs=1e-9)
+    assert np.all(A @ c + r <= b + 1e-8)
