@@ -24,6 +24,7 @@ import numpy as np
 from polyset import Polytope, Tolerance, lp, minkowski_sum, project
 from polyset.errors import EmptySetError, InvalidInputError, UnboundedSetError
 from polyset.polytope import as_matrix
+from polyset.redundancy import minimal_hrep
 from polyset.tolerance import resolve
 
 from .errors import DimensionError, UnstableClosedLoopError
@@ -125,54 +126,96 @@ def max_positive_invariant(
         if not W.is_bounded:
             raise UnboundedSetError("the disturbance set W must be bounded")
 
-    R = H.copy()
-    r = h.copy()
-    Ak = np.eye(X.dim)
+    n = X.dim
+    # Rows of the current iterate O_{k-1} (unit normals) live in a growing buffer; the LP for a
+    # candidate sees the buffer's first ``count`` rows plus the candidate itself as a cap row.
+    norms = np.linalg.norm(H, axis=1)
+    buf_A = np.zeros((max(64, 4 * len(h)), n))
+    buf_b = np.zeros(len(buf_A))
+    count = len(h)
+    buf_A[:count], buf_b[:count] = H / norms[:, None], h / norms
+    Ak = np.eye(n)
     shrink = np.zeros(len(h))
-    intermediates = [Polytope(R, r, tol=tol)] if keep_intermediates else None
-    lp_count = 0
+    intermediates = [Polytope(buf_A[:count], buf_b[:count], tol=tol)] if keep_intermediates else None
+    # Witness pool: points of earlier LPs and their preimages under A_cl. A pool point inside
+    # O_{k-1} that violates a candidate row proves the row non-redundant without an LP.
+    A_inv = np.linalg.inv(A_cl) if np.linalg.cond(A_cl) < 1e8 else None
+    pool: list[np.ndarray] = []
+    # Row j of step k is only a candidate if row j of step k-1 was not redundant: if
+    # H_j A^k x <= h_j holds on O_{k-1}, then for x in O_k (so A x in O_{k-1}, robustly
+    # A x + w in O_{k-1}) H_j A^{k+1} x <= h_j holds too (with the shrink of W).
+    active = np.ones(len(h), bool)
+    lp_count = witness_count = 0
     for k in range(1, max_iter + 1):
         if W is not None:
             shrink = shrink + W.support(H @ Ak)
         Ak = Ak @ A_cl
         cand, cand_b = H @ Ak, h - shrink
-        norms = np.linalg.norm(cand, axis=1)
+        cnorms = np.linalg.norm(cand, axis=1)
+        R, r = buf_A[:count], buf_b[:count]
+        eps = tol.bound(float(np.abs(r).max(initial=1.0)))
+        witnesses = np.zeros((0, n))
+        if pool:
+            P = np.array(pool)
+            witnesses = P[(P @ R.T - r <= eps).all(axis=1)]
         added, margins = [], []
-        for a, beta, nrm in zip(cand, cand_b, norms):
+        for j in np.flatnonzero(active):
+            a, beta, nrm = cand[j], cand_b[j], cnorms[j]
             if nrm <= 1e-300:
                 if beta < -tol.bound(beta):
-                    return SetResult(Polytope.empty(X.dim), name, k, True, tol, intermediates,
+                    return SetResult(Polytope.empty(n), name, k, True, tol, intermediates,
                                      {"reason": "robust tightening made the set empty"})
+                active[j] = False
+                continue
+            an, bn = a / nrm, beta / nrm
+            if len(witnesses) and float((witnesses @ an).max()) > bn + 2 * tol.bound(bn):
+                witness_count += 1
+                added.append((an, bn))
                 continue
             # The cap row a'x <= beta + 1 keeps the LP bounded (the iterate may be unbounded
             # early on); redundancy is decided below the cap, so the cap changes no verdict.
-            an = a / nrm
-            res = lp.maximize_trusted(an, np.vstack([R, an]), np.append(r, beta / nrm + 1.0), tol=tol)
+            buf_A[count], buf_b[count] = an, bn + 1.0
+            res = lp.maximize_trusted(an, buf_A[:count + 1], buf_b[:count + 1], tol=tol,
+                                      unit_rows=True)
             lp_count += 1
             if res.status == lp.INFEASIBLE:
-                return SetResult(Polytope.empty(X.dim), name, k, True, tol, intermediates,
+                return SetResult(Polytope.empty(n), name, k, True, tol, intermediates,
                                  {"reason": "the constraints have no common point"})
-            slack = beta / nrm - res.value
+            slack = bn - res.value
             margins.append(slack)
-            if slack < -tol.bound(beta / nrm):
-                added.append((a, beta))
+            if slack < -tol.bound(bn):
+                added.append((an, bn))
+            else:
+                active[j] = False  # redundant now, so redundant at every later step
+            pool.append(res.x)
+            if A_inv is not None:
+                pool.append(A_inv @ res.x)
+            witnesses = np.vstack([witnesses, res.x[None, :]])  # in O_{k-1} as well
         if not added:
-            S = Polytope(R, r, tol=tol)
-            S._minimal()
+            try:  # the LP optima so far spread over the set: good targets for ray shooting
+                S = Polytope._from_minimal(*minimal_hrep(R, r, tol=tol, ray_targets=pool), tol=tol)
+            except EmptySetError:
+                S = Polytope.empty(n)
             return SetResult(S, name, k - 1, True, tol, intermediates, {
                 "determination_index": k - 1,
                 "certificate_margin": float(min(margins)) if margins else float("inf"),
-                "lp_count": lp_count, "spectral_radius": rho,
+                "lp_count": lp_count, "witness_count": witness_count, "spectral_radius": rho,
                 "statement": "every row of O_{k+1} is redundant over O_k",
             })
-        R = np.vstack([R, [a for a, _ in added]])
-        r = np.r_[r, [beta for _, beta in added]]
+        if count + len(added) + 1 > len(buf_A):
+            grow = max(len(buf_A), len(added) + 1)
+            buf_A = np.vstack([buf_A, np.zeros((grow, n))])
+            buf_b = np.r_[buf_b, np.zeros(grow)]
+        for an, bn in added:
+            buf_A[count], buf_b[count] = an, bn
+            count += 1
         if keep_intermediates:
-            intermediates.append(Polytope(R, r, tol=tol))
-    S = Polytope(R, r, tol=tol)
+            intermediates.append(Polytope(buf_A[:count], buf_b[:count], tol=tol))
+    S = Polytope(buf_A[:count], buf_b[:count], tol=tol)
     return SetResult(S, name, max_iter, False, tol, intermediates, {
         "reason": f"iteration limit {max_iter} reached; the last iterate is an outer "
                   "approximation of O_inf, not O_inf", "lp_count": lp_count,
+        "witness_count": witness_count,
     })
 
 
