@@ -1,0 +1,128 @@
+"""Sets computed by MPT3, the reference toolbox of the field, reproduced as sets.
+
+Source: the MPT3 test suite (Herceg, Kvasnica, Jones & Morari, "Multi-Parametric Toolbox 3.0",
+ECC 2013; repository kvasnica/mpt3, directory ``source/mpt/tests/ui/ltisystem``). Every case
+uses MPT's ``Double_Integrator`` demo system
+
+    x+ = [[1, 1], [0, 1]] x + [[1], [0.5]] u,   |x_i| <= 5,   |u| <= 1,   Q = I,   R = 1.
+
+The expected H-representations below are the numbers printed in those test files (MPT writes
+them to 15 digits). Sets are compared by mutual containment and by area, never by facet count
+alone: a set with the same facets in another order, or an extra redundant row, is the same set.
+"""
+
+import numpy as np
+import pytest
+from conftest_systems import double_integrator
+
+from mpcverify import LinearSystem, lqr, lqr_terminal_set, max_control_invariant
+from mpcverify.sets import pre_set_autonomous
+from polyset import Polytope
+
+SYS = double_integrator()
+
+# MPT writes 15 significant digits: the printed sets are exact to about 1e-14 relative.
+PRINTED = 1e-12
+
+
+def same_set(ours: Polytope, reference: Polytope) -> None:
+    """Mutual containment to the printing precision, and equal areas."""
+    gap_in, x_in = reference.containment_margin(ours)
+    gap_out, x_out = ours.containment_margin(reference)
+    assert gap_in >= -PRINTED * 10, f"ours leaves the reference set at {x_in} by {-gap_in:.3e}"
+    assert gap_out >= -PRINTED * 10, f"the reference set leaves ours at {x_out} by {-gap_out:.3e}"
+    assert ours.volume() == pytest.approx(reference.volume(), rel=1e-9)
+
+
+def test_lqr_terminal_set_matches_mpt3_LQRSet_01():
+    """``test_ltisystem_LQRSet_01_pass.m``: O_inf of u = -K x, (K, P) = dlqr(A, B, I, 1)."""
+    A = np.array([
+        [0.135017323795083, -0.280916176928742],
+        [-0.135017323795083, 0.280916176928742],
+        [-0.00533643109831478, -0.529404762529574],
+        [0.00533643109831478, 0.529404762529574],
+        [-0.519754007452359, -0.939957536022068],
+        [0.519754007452359, 0.939957536022068],
+    ])
+    reference = Polytope(A, np.ones(6))
+    K, _ = lqr(SYS.A, SYS.B, np.eye(2), np.eye(1))
+    res = lqr_terminal_set(SYS, K)
+    assert res.converged
+    same_set(res.set, reference)
+    assert res.set.n_constraints == 6
+
+
+def test_control_invariant_set_matches_mpt3_CinfSet_01_system_constraints():
+    """``test_ltisystem_CinfSet_01_pass.m``, first case: C_inf with the system's X and U."""
+    A = np.array([[-1, -6], [1, 6], [-1, -5], [1, 5], [-1, -4], [1, 4], [-1, -3], [1, 3],
+                  [-1, -2], [1, 2], [-1, -1], [1, 1], [-1, 0], [1, 0]], dtype=float)
+    b = np.array([18.5, 18.5, 15, 15, 12, 12, 9.5, 9.5, 7.5, 7.5, 6, 6, 5, 5])
+    res = max_control_invariant(SYS)
+    assert res.converged
+    same_set(res.set, Polytope(A, b))
+
+
+_NO_U_CASE = [  # rows [a1, a2, b] printed by MPT
+    [-0.707106781186547, -0.707106781186547, 4.24264068711928],
+    [-0.316227766016838, -0.948683298050514, 3.00416377715996],
+    [-0.196116135138184, -0.98058067569092, 2.94174202707276],
+    [-0.14142135623731, -0.989949493661167, 3.18198051533946],
+    [-0.124034734589208, -0.992277876713668, 3.34893783390863],
+    [-0.164398987305357, -0.986393923832144, 3.04138126514911],
+    [-0.242535625036333, -0.970142500145332, 2.910427500436],
+    [-0.447213595499958, -0.894427190999916, 3.35410196624968],
+    [1, 0, 10], [0, 1, 1], [-1, 0, 5],
+]
+
+
+def test_control_invariant_set_matches_mpt3_CinfSet_01_other_state_box():
+    """Second case: X = [-5, 10] x [-5, 1] replaces the system's state box; U = [-1, 1]."""
+    H = np.array(_NO_U_CASE)
+    system = LinearSystem(SYS.A, SYS.B, Polytope.from_box([-5, -5], [10, 1]), SYS.U)
+    res = max_control_invariant(system)
+    assert res.converged
+    same_set(res.set, Polytope(H[:, :2], H[:, 2]))
+
+
+_SMALL_U_CASE = [
+    [-0.707106781186547, -0.707106781186547, 3.88908729652601],
+    [-0.316227766016838, -0.948683298050514, 2.29265130362207],
+    [-0.196116135138184, -0.98058067569092, 1.96116135138184],
+    [-0.14142135623731, -0.989949493661167, 1.94454364826301],
+    [-0.110431526074847, -0.993883734673619, 2.04298323238466],
+    [-0.124034734589208, -0.992277876713668, 1.98455575342733],
+    [-0.164398987305357, -0.986393923832144, 1.93168810083795],
+    [-0.242535625036333, -0.970142500145332, 2.06155281280883],
+    [-0.447213595499958, -0.894427190999916, 2.79508497187474],
+    [0.110431526074847, 0.993883734673619, 2.04298323238466],
+    [0.124034734589208, 0.992277876713668, 1.98455575342733],
+    [0.14142135623731, 0.989949493661167, 1.94454364826301],
+    [0.164398987305357, 0.986393923832144, 1.93168810083795],
+    [0.196116135138184, 0.98058067569092, 1.96116135138184],
+    [0.242535625036333, 0.970142500145332, 2.06155281280883],
+    [0.316227766016838, 0.948683298050514, 2.29265130362207],
+    [0.447213595499958, 0.894427190999916, 2.79508497187474],
+    [0.707106781186547, 0.707106781186547, 3.88908729652601],
+    [1, 0, 5], [-1, 0, 5],
+]
+
+
+def test_control_invariant_set_matches_mpt3_CinfSet_01_smaller_input():
+    """Third case: U = [-0.5, 0.5] replaces the system's input box; X = [-5, 5]^2."""
+    H = np.array(_SMALL_U_CASE)
+    system = LinearSystem(SYS.A, SYS.B, SYS.X, Polytope.from_box([-0.5], [0.5]))
+    res = max_control_invariant(system)
+    assert res.converged
+    same_set(res.set, Polytope(H[:, :2], H[:, 2]))
+
+
+def test_autonomous_pre_sets_match_mpt3_reachset_01():
+    """``test_ltisystem_reachset_01_pass.m``: backward reachable sets of x+ = [[1,1],[0,1]] x
+    from X = [-1, 1]^2; one step is ``{|x1 + x2| <= 1, |x2| <= 1}``, and N = 2 is the pre-set
+    of that set again (without intersecting X)."""
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])
+    X = Polytope.from_box([-1, -1], [1, 1])
+    one = pre_set_autonomous(X, A)
+    same_set(one, Polytope(np.array([[-1, -1], [0, -1], [1, 1], [0, 1]], float), np.ones(4)))
+    two = pre_set_autonomous(one, A)
+    same_set(two, Polytope(X.A @ A @ A, X.b))
