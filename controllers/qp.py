@@ -36,11 +36,16 @@ class CondensedQP:
         self.G = np.ascontiguousarray(G[keep] / norms[keep, None])
         self.w = w[keep] / norms[keep]
         self.E = np.ascontiguousarray(E[keep] / norms[keep, None])
+        # One product gives the QP's bounds and the U-free rows: [w; wc] + [E; Ec] x0.
+        self._m = len(self.w)
+        self._w_all = np.concatenate([self.w, self.wc])
+        self._E_all = np.ascontiguousarray(np.vstack([self.E, self.Ec]))
         self.tol = resolve(tol)
         self.primal_tol = primal_tol
         self._lower = np.full(len(self.w), -1e30)
         self._sense = np.zeros(len(self.w), dtype=np.int32)
         self._ctol = float(self.tol.bound(np.max(np.abs(self.wc), initial=1.0)))
+        self._min_bound = self.tol.absolute + self.tol.relative  # tol.bound(b) for |b| <= 1
         self._model = None
 
     def _workspace(self, f, upper):
@@ -60,9 +65,11 @@ class CondensedQP:
     def solve(self, x0, f):
         """``(U, value, status, seconds)``; ``U`` is ``None`` unless solved and verified."""
         t0 = time.perf_counter()
-        if len(self.wc) and (self.wc + self.Ec @ x0).min() < -self._ctol:
+        bounds = self._E_all @ x0
+        bounds += self._w_all
+        upper = bounds[:self._m]
+        if len(self.wc) and min(bounds[self._m:].tolist()) < -self._ctol:  # few rows: no ufunc
             return None, np.nan, "infeasible_initial_state", time.perf_counter() - t0
-        upper = self.w + self.E @ x0
         model = self._model
         if model is None:
             model = self._workspace(np.ascontiguousarray(f, dtype=float), upper)
@@ -71,9 +78,11 @@ class CondensedQP:
         U, val, flag, _ = model.solve()
         if flag != 1:
             return None, np.nan, DAQP_STATUS.get(flag, f"daqp_exitflag_{flag}"), time.perf_counter() - t0
-        # Re-verify the solution against every constraint (unit rows: violations are distances).
-        viol = (self.G @ U - upper).max()
-        if viol > self.tol.bound(float(abs(upper).max())):
+        # Re-verify the solution against every constraint (unit rows: violations are distances),
+        # each row to its own bound of the policy; the smallest bound decides most solves.
+        r = self.G @ U - upper
+        viol = r.max()
+        if viol > self._min_bound and np.any(r > self.tol.bound(upper)):
             return None, np.nan, f"verification_failed(violation={viol:.2e})", time.perf_counter() - t0
         return U, val, "optimal", time.perf_counter() - t0
 
