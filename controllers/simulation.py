@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mpcverify.campaign import settling_time
+
 from .mpc import OffsetFreeMPC, TrackingMPC
 from .quadcopter import SUBSYSTEMS, Quadcopter, mpc_reference
 
@@ -241,3 +243,64 @@ def quad_constraint_sets(quad: Quadcopter | None = None):
     lo[[3, 4]], hi[[3, 4]] = -0.035, 0.035
     return (Polytope.from_box(lo, hi),
             Polytope.from_box(np.full(4, quad.p.u_min), np.full(4, quad.p.u_max)))
+
+
+#: The seed's tracking task: references for x, y, z [m] and yaw [rad].
+TRACKING_STEPS = {"x": -2.0, "y": -2.0, "z": -2.0, "yaw": float(np.pi / 4)}
+
+
+def _step_run(system, solve, x0, reference: float, output: int, steps: int) -> dict:
+    """Closed loop ``x+ = A x + B u`` of the linear subsystem under ``solve(x)``."""
+    x, X_, U_, feasible = np.asarray(x0, float), [np.asarray(x0, float)], [], True
+    for _ in range(steps):
+        res = solve(x)
+        if not res.feasible:
+            feasible = False
+            break
+        x = system.A @ x + system.B @ res.u
+        X_.append(x)
+        U_.append(res.u)
+    X_, U_ = np.array(X_), np.array(U_).reshape(-1, system.m)
+    y = X_[:, output]
+    return {
+        "system": system, "reference": reference, "output_index": output, "x": X_, "u": U_,
+        "feasible": feasible, "settling_time_s": settling_time(y, system.Ts, target=reference),
+        "final_error": float(abs(y[-1] - reference)),
+        "in_X": bool(system.X.contains(X_).all()), "in_U": bool(system.U.contains(U_).all()),
+    }
+
+
+def tracking_steps(quad: Quadcopter | None = None, steps: int = 75, tuning=None) -> dict:
+    """The seed's tracking task: each subsystem from rest to its reference (x = y = z = -2 m,
+    yaw = π/4) with the Table 2 tracking MPC, on the subsystem's linear model (Ts = 0.2 s).
+
+    Per subsystem: the state and input trajectories, the settling time (5% band around the
+    reference), the final error, and whether every problem was feasible and every state and
+    input stayed in X and U.
+    """
+    quad = quad or Quadcopter()
+    tuning = tuning or TRACKING_TUNING
+    out = {}
+    for sub in SUBSYSTEMS:
+        system = quad.subsystem(sub.name)
+        ctrl = TrackingMPC(system, *tuning[sub.name], output=sub.output)
+        r = TRACKING_STEPS[sub.name]
+        out[sub.name] = _step_run(system, lambda x, c=ctrl, r=r: c.solve(x, r), np.zeros(system.n),
+                                  r, sub.output, steps)
+    return out
+
+
+def regulation_steps(quad: Quadcopter | None = None, variant: str = "textbook",
+                     steps: int = 75, tuning=None) -> dict:
+    """The seed's regulation task: each subsystem from rest at 2 m (yaw: 45°) to the origin
+    with the Table 1 regulator (``variant`` "seed": terminal cost ``Q``; "textbook": DARE
+    ``P``), on the subsystem's linear model. Same record as :func:`tracking_steps`."""
+    quad = quad or Quadcopter()
+    ctrls = regulator_controllers(quad, variant, tuning)
+    out = {}
+    for sub in SUBSYSTEMS:
+        system = quad.subsystem(sub.name)
+        x0 = np.zeros(system.n)
+        x0[sub.output] = np.pi / 4 if sub.name == "yaw" else 2.0
+        out[sub.name] = _step_run(system, ctrls[sub.name].solve, x0, 0.0, sub.output, steps)
+    return out

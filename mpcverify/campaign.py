@@ -306,3 +306,10 @@ def initial_states(S: Polytope, n: int, *, method: str = "uniform", seed: int = 
             pts = np.vstack([pts, S.sample(rest, seed)])
         return pts[:n]
     raise ValueError(f"unknown initial-state method {method!r}")
+
+
+def settling_time(y, Ts: float, band: float = 0.05, target: float = 0.0) -> float:
+    """First time [s] after which ``|y - target| <= band·|y_0 - target|`` for good."""
+    e = np.asarray(y, float) - target
+    bad = np.flatnonzero(np.abs(e) > band * abs(e[0]))
+    return float((bad[-1] + 1) * Ts) if len(bad) else 0.0

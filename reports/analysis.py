@@ -18,7 +18,7 @@ from functools import partial
 
 import numpy as np
 
-from mpcverify.campaign import CampaignSpec, initial_states, linear_plant, run_campaign
+from mpcverify.campaign import CampaignSpec, initial_states, linear_plant, run_campaign, settling_time
 from mpcverify.lqr import lqr
 from mpcverify.results import CheckResult, make_check
 from mpcverify.sets import controllable_set, feasible_set_contains, lqr_terminal_set
@@ -63,11 +63,6 @@ def versions() -> dict:
     return out
 
 
-def settling_time(y, Ts, band=0.05):
-    """First time after which ``|y| <= band·|y_0|`` for good (seconds)."""
-    y = np.asarray(y)
-    bad = np.flatnonzero(np.abs(y) > band * abs(y[0]))
-    return float((bad[-1] + 1) * Ts) if len(bad) else 0.0
 
 
 def analyse_subsystem(spec: SubsystemSpec, *, quick: bool, samples: int, steps: int, seed: int,
@@ -253,10 +248,20 @@ def analyse_quadcopter_plant(quick: bool, log=print, seed: int = 0, workers: int
         fly_merged,
         fly_nmpc,
         tracking_controllers,
+        tracking_steps,
     )
 
     quad = Quadcopter()
     checks = quad.check_decomposition()
+    steps_run = tracking_steps()
+    for name, run in steps_run.items():
+        ok = run["feasible"] and run["in_X"] and run["in_U"]
+        checks.append(make_check(
+            "tracking_step.admissible", name, 0.0 if ok else -1.0, 0.0,
+            statement=f"step to the reference {run['reference']:.4g} (Table 2 tuning): every "
+                      "problem feasible, states in X and inputs in U",
+            counterexample={"feasible": run["feasible"], "in_X": run["in_X"], "in_U": run["in_U"]},
+            settling_time_s=run["settling_time_s"]))
     Tf = 40.0
     t0 = time.perf_counter()
     ctrl = tracking_controllers(quad)
@@ -292,7 +297,8 @@ def analyse_quadcopter_plant(quick: bool, log=print, seed: int = 0, workers: int
                       for c in camp.checks("quadcopter"))
     log(f"  nonlinear plant: campaigns done ({time.perf_counter() - t0:.1f} s)")
     return {"quad": quad, "checks": checks, "flights": flights, "metrics": metrics,
-            "campaigns": camps, "observer": {"eigenvalues": obs, "gain": of.L.ravel()}}
+            "campaigns": camps, "observer": {"eigenvalues": obs, "gain": of.L.ravel()},
+            "tracking_steps": steps_run}
 
 
 def run_analysis(cfg: AnalysisConfig, *, quick: bool = False, seed: int | None = None,
@@ -340,6 +346,11 @@ def results_json(res: dict) -> dict:
                                 for v, d in s["variants"].items()},
             "seconds": s["seconds"]}
     if res["plant"]:
+        out["tracking_steps"] = {
+            name: {"reference": run["reference"], "settling_time_s": run["settling_time_s"],
+                   "final_error": run["final_error"], "feasible": run["feasible"],
+                   "in_X": run["in_X"], "in_U": run["in_U"]}
+            for name, run in res["plant"]["tracking_steps"].items()}
         out["nonlinear"] = {"metrics": _plain(res["plant"]["metrics"]),
                             "observer": _plain(res["plant"]["observer"]),
                             "campaigns": {k: v.to_dict() for k, v in res["plant"]["campaigns"].items()}}

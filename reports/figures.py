@@ -108,3 +108,47 @@ def states_inputs_figure(plant: dict) -> bytes:
     axes[0, 0].set_ylabel("angle [rad]")
     axes[1, 0].set_ylabel("rotor command")
     return _png(fig)
+
+
+def tracking_steps_figure(steps: dict) -> bytes:
+    """The tracking task per subsystem: output against its reference (top), the other states
+    with their bounds in X where finite (middle), and the input against U (bottom)."""
+    names = list(steps)
+    fig, axes = plt.subplots(3, len(names), figsize=(12, 6.4), sharex=True, squeeze=False)
+    for k, name in enumerate(names):
+        run = steps[name]
+        system = run["system"]
+        Ts = system.Ts or 1.0
+        X, U = run["x"], run["u"]
+        t = np.arange(len(X)) * Ts
+        out = run["output_index"]
+        ax = axes[0, k]
+        ax.plot(t, X[:, out], label=system.state_names[out])
+        ax.axhline(run["reference"], color="k", ls="--", lw=0.8, label="reference")
+        ax.axvline(run["settling_time_s"], color="g", ls=":", lw=0.8,
+                   label=f"settles {run['settling_time_s']:.1f} s")
+        ax.set_title(f"{name}: step to {run['reference']:.3g}", fontsize=9)
+        ax.legend(fontsize=6)
+        lo, hi = system.X.bounding_box()
+        ax = axes[1, k]
+        for i in range(system.n):
+            if i == out:
+                continue
+            line, = ax.plot(t, X[:, i], lw=0.9, label=system.state_names[i])
+            for v in (lo[i], hi[i]):
+                if np.isfinite(v):
+                    ax.axhline(v, color=line.get_color(), ls=":", lw=0.8)
+        ax.legend(fontsize=6)
+        ax = axes[2, k]
+        ulo, uhi = system.U.bounding_box()
+        ax.step(t[:-1], U[:, 0], where="post", lw=0.9, label=system.input_names[0])
+        for v in (ulo[0], uhi[0]):
+            ax.axhline(v, color="r", ls=":", lw=0.8)
+        ax.set_xlabel("t [s]")
+        ax.legend(fontsize=6)
+    axes[0, 0].set_ylabel("output")
+    axes[1, 0].set_ylabel("other states")
+    axes[2, 0].set_ylabel("input")
+    fig.suptitle("Tracking task (seed Table 2 tunings), linear subsystem models; dotted: limits",
+                 fontsize=10)
+    return _png(fig)

@@ -154,6 +154,20 @@ def write_pdf(res: dict, path) -> None:
             "The four tracking controllers (seed Table 2) merged into rotor commands, the "
             "offset-free z-controller with a -0.1 bias on every rotor, and the nonlinear MPC, each "
             "flown along the 'MPC' path on the nonlinear model (adaptive RK45, rtol 1e-8).", body))
+        steps = plant.get("tracking_steps")
+        if steps:
+            story.append(Paragraph("Tracking task: steps to x = y = z = -2 m, yaw = π/4", h2))
+            rows = [["subsystem", "reference", "settling time [s] (5% band)", "final error",
+                     "feasible", "in X", "in U"]]
+            for name, run in steps.items():
+                rows.append([name, _fmt(run["reference"]), _fmt(run["settling_time_s"]),
+                             _fmt(run["final_error"]), str(run["feasible"]), str(run["in_X"]),
+                             str(run["in_U"])])
+            t = Table(rows)
+            t.setStyle(TableStyle([("FONTSIZE", (0, 0), (-1, -1), 7),
+                                   ("GRID", (0, 0), (-1, -1), 0.25, colors.grey)]))
+            story += [t, _img(figures.tracking_steps_figure(steps), 17)]
+        story.append(Paragraph("Along the 'MPC' path", h2))
         story.append(_img(figures.path_figure(plant), 17))
         story.append(_img(figures.states_inputs_figure(plant), 17))
         keys = list(next(iter(plant["metrics"].values())).keys())

@@ -142,3 +142,22 @@ def test_unreachable_reference_falls_back_to_the_closest_admissible_target():
     assert not exact and np.isclose(xs[0], 2.0, atol=1e-6) and np.isclose(us[0], 1.0, atol=1e-6)
     xs, us, exact = steady_state_target(s, [[1.0]], [1.0])
     assert exact and np.isclose(xs[0], 1.0) and np.isclose(us[0], 0.5)
+
+
+def test_seed_tasks_settling_times_and_constraints():
+    """The seed asks for settling in about 8 s. Tracking (Table 2) and the textbook regulators
+    meet it with every problem feasible and X, U respected; the regulators as the seed states
+    them (terminal cost Q) are slower, and in x and y they miss it."""
+    from controllers.simulation import regulation_steps, tracking_steps
+
+    for runs in (tracking_steps(QUAD), regulation_steps(QUAD, "textbook")):
+        for name, run in runs.items():
+            assert run["feasible"] and run["in_X"] and run["in_U"], name
+            assert run["settling_time_s"] <= 8.0, (name, run["settling_time_s"])
+            assert run["final_error"] < 0.01  # 0.5% of the 2 m (or 45°) step after 15 s
+    seed = regulation_steps(QUAD, "seed")
+    textbook = regulation_steps(QUAD, "textbook")
+    for name in ("x", "y"):
+        assert seed[name]["settling_time_s"] > 8.0
+    for name in seed:
+        assert seed[name]["settling_time_s"] > textbook[name]["settling_time_s"]
