@@ -89,6 +89,8 @@ def _spectral_radius(A) -> float:
 
 
 # ----------------------------------------------------------------------------- O∞
+_POOL_SIZE = 256  # witness points kept (the most recent LP optima and their preimages)
+
 def max_positive_invariant(
     A_cl,
     X: Polytope,
@@ -104,8 +106,14 @@ def max_positive_invariant(
     Finite determination (Gilbert & Tan, IEEE TAC 36(9), 1991; robust: Kolmanovsky & Gilbert
     1998): with ``X = {H x <= h}``, ``O_k = {x : H A^j x <= h - Σ_{i<j} h_W(A^i' H') , j <= k}``.
     The iteration stops at the first ``k`` for which every row of step ``k+1`` is redundant
-    over ``O_k`` (one LP each); then ``O∞ = O_k`` and ``k`` is the determination index. The
-    certificate (``details["certificate_margin"]``) is the smallest slack of those rows.
+    over ``O_k``; then ``O∞ = O_k`` and ``k`` is the determination index. The certificate
+    (``details["certificate_margin"]``) is the smallest slack of those rows.
+
+    LPs are spent only where needed: a row redundant at step ``k`` stays redundant at every
+    later step (``x ∈ O_k`` implies ``A x ∈ O_{k-1}``), so only shifts of rows that were not
+    redundant are candidates; a candidate violated by a known point of ``O_{k-1}`` (an earlier
+    LP optimum or its preimage under ``A_cl``) is added without an LP. ``details`` counts both
+    (``lp_count``, ``witness_count``).
 
     ``A_cl`` must be strictly stable (spectral radius < 1), otherwise
     :class:`UnstableClosedLoopError`. For a strictly stable ``A_cl`` and bounded ``X`` with 0
@@ -190,6 +198,7 @@ def max_positive_invariant(
             pool.append(res.x)
             if A_inv is not None:
                 pool.append(A_inv @ res.x)
+            del pool[:-_POOL_SIZE]
             witnesses = np.vstack([witnesses, res.x[None, :]])  # in O_{k-1} as well
         if not added:
             try:  # the LP optima so far spread over the set: good targets for ray shooting
