@@ -77,11 +77,12 @@ def successor_set(system: LinearSystem, S: Polytope) -> Polytope:
 
 
 # ----------------------------------------------------------------------------- helpers
-def _rows(P: Polytope):
-    """Minimal inequality rows of a non-empty ``P`` (equalities as two inequalities)."""
+def _rows(P: Polytope, minimal: bool = True):
+    """Inequality rows of a non-empty ``P`` (equalities as two inequalities); minimal unless
+    the caller copes with redundant rows itself."""
     if P.is_empty:
         raise EmptySetError("the constraint set is empty")
-    return P.inequalities()
+    return P.inequalities(minimal)
 
 
 def _spectral_radius(A) -> float:
@@ -127,7 +128,9 @@ def max_positive_invariant(
         raise UnstableClosedLoopError(
             f"the closed loop A_cl has spectral radius {rho:.6g} >= 1: no finitely determined "
             "invariant set (is the gain u = -K x with the right sign?)")
-    H, h = _rows(X)
+    # Redundant rows of X need no removal first: a row implied by others has every shift
+    # implied by their shifts, so it changes no iterate; it costs a few LPs, fewer than removing it.
+    H, h = _rows(X, minimal=False)
     if W is not None:
         if W.dim != X.dim:
             raise DimensionError(f"W has dimension {W.dim}, X has {X.dim}")

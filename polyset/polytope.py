@@ -291,7 +291,7 @@ class Polytope:
                 self._empty = len(self._V) == 0
             else:
                 A, b, Ae, be = self._raw_h()
-                res = lp.maximize(np.zeros(self._n), A, b, Ae, be, self._tol)
+                res = lp.maximize_trusted(np.zeros(self._n), A, b, Ae, be, self._tol)
                 self._empty = res.status == lp.INFEASIBLE
         return self._empty
 
