@@ -55,6 +55,22 @@ def peer_pypoman(Acl, H, h, max_iter=200):
     return R, r
 
 
+def peer_pypoman_dd(Acl, H, h, max_iter=200):
+    """Gilbert-Tan as a pypoman user writes it: stack H Acl^k, reduce through cdd (H -> V -> H)."""
+    import pypoman
+
+    R, r = H.copy(), h.copy()
+    Ak = np.eye(Acl.shape[0])
+    for _ in range(max_iter):
+        Ak = Ak @ Acl
+        V = pypoman.compute_polytope_vertices(np.vstack([R, H @ Ak]), np.r_[r, h])
+        Rn, rn = pypoman.compute_polytope_halfspaces(V)
+        if len(rn) == len(r) and Polytope(Rn, rn) == Polytope(R, r):
+            return R, r
+        R, r = Rn, rn
+    return R, r
+
+
 def cases():
     quad = Quadcopter()
     subs = quad.subsystems()
@@ -84,6 +100,14 @@ def main():
         except ImportError:
             row += ["-", "-", "-"]
         try:
+            Rd, rd = peer_pypoman_dd(Acl, H, h)
+            t = median_time(lambda: peer_pypoman_dd(Acl, H, h), repeats=3)
+            row += [f"{t * 1e3:.1f}", f"{t / ours:.1f}x", "yes" if Polytope(Rd, rd) == res.set else "NO"]
+        except ImportError:
+            row += ["-", "-", "-"]
+        except Exception as err:  # noqa: BLE001 - a peer failing is a result of the benchmark
+            row += [f"fails ({type(err).__name__})", "-", "-"]
+        try:
             t = median_time(lambda: peer_polytope(Acl, H, h), repeats=3)
             Pp = peer_polytope(Acl, H, h)
             row += [f"{t * 1e3:.1f}", f"{t / ours:.1f}x", "yes" if Polytope(Pp.A, Pp.b) == res.set else "NO"]
@@ -92,7 +116,7 @@ def main():
         rows.append(row)
     print("Maximal positive invariant set of the LQR closed loop, median ms")
     table(rows, ["case", "facets", "iter", "polyset", "pypoman-LP loop", "ratio", "same",
-                 "polytope loop", "ratio", "same"])
+                 "pypoman-DD loop", "ratio", "same", "polytope loop", "ratio", "same"])
 
 
 if __name__ == "__main__":
