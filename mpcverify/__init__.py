@@ -18,13 +18,14 @@ from .sets import (
     successor_set,
 )
 from .system import LinearSystem
-from .terminal import admissible_target_set, check_terminal_ingredients
+from .terminal import admissible_target_set, check_reference_range, check_terminal_ingredients
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CampaignResult", "CampaignSpec", "CheckResult", "ControlResult", "Controller",
-    "LinearSystem", "SetResult", "admissible_target_set", "check_terminal_ingredients",
+    "LinearSystem", "SetResult", "admissible_target_set", "check_reference_range",
+    "check_terminal_ingredients",
     "controllable_set", "feasible_set_contains", "lqr", "lqr_terminal_set",
     "max_control_invariant", "max_positive_invariant", "max_robust_positive_invariant",
     "mrpi_outer", "pre_set", "pre_set_autonomous", "robust_controllable_set", "run_campaign",

@@ -16,6 +16,8 @@ Scokaert, Automatica 36, 2000), :func:`check_terminal_ingredients` returns one
 ``terminal.origin_interior``  ``0 ∈ int Xf`` (or the target): margin = distance to the boundary
 ``terminal.input_admissible`` ``-K Xf ⊆ U``: margin ``min_j (d_j - max_{x∈Xf} -g_j'K x)``
 ``terminal.invariance``     ``(A - BK) Xf (⊕ W) ⊆ Xf``
+``tracking.reference_range`` (:func:`check_reference_range`) every reference of a range has
+                            an admissible target (x_s + Xf ⊆ X, u_s - K Xf ⊆ U)
 ``terminal.lyapunov_decrease`` ``Vf(A_K x) - Vf(x) <= -l(x, -Kx)`` on ``Xf``: with
                             ``M = A_K'PA_K - P + Q + K'RK`` the condition is ``x'Mx <= 0`` on
                             ``Xf``; margin ``-max_{x∈Xf} x'Mx`` found exactly by enumerating the
@@ -33,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from polyset import Polytope, Tolerance
+from polyset.errors import InvalidInputError
 from polyset.polytope import as_matrix
 from polyset.tolerance import resolve
 
@@ -244,3 +247,56 @@ def admissible_target_set(system: LinearSystem, K, Xf: Polytope) -> Polytope:
     A1, b1, E1, e1 = SX._raw_h()
     Eq = np.hstack([system.A - np.eye(n), system.B])
     return Polytope(A1, b1, np.vstack([E1, Eq]), np.r_[e1, np.zeros(n)], tol=Xf.tol)
+
+
+def check_reference_range(system: LinearSystem, K, Xf: Polytope, C, lo: float, hi: float, *,
+                          name: str = "") -> CheckResult:
+    """``tracking.reference_range``: every output reference ``r ∈ [lo, hi]`` of the scalar
+    output ``y = C x`` has an admissible target, i.e. some ``(x_s, u_s)`` in
+    :func:`admissible_target_set` with ``C x_s = r``.
+
+    The targets form a convex polytope ``T``, so the references they reach form the interval
+    ``[min_T C x_s, max_T C x_s]`` (two LPs). Margin ``min(y_max - hi, lo - y_min)``; on failure
+    the counterexample is the end of ``[lo, hi]`` outside that interval, with the interval.
+    On success, ``details["targets"]`` holds the two extreme targets, which the shifted
+    certificate of :func:`check_terminal_ingredients` covers for every target in between
+    (invariance and decrease do not depend on the shift of a linear system).
+    """
+    from polyset import lp
+
+    C = np.atleast_2d(np.asarray(C, float))
+    if C.shape != (1, system.n):
+        raise InvalidInputError(f"C must be one output row of length {system.n}, got shape {C.shape}")
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+        raise InvalidInputError(f"reference range must be finite with lo <= hi, got [{lo}, {hi}]")
+    T = admissible_target_set(system, K, Xf)
+    tol = Xf.tol
+    sub = name or system.name
+    statement = (f"every reference in [{lo:.6g}, {hi:.6g}] has a target (x_s, u_s) with "
+                 "x_s + Xf ⊆ X and u_s - K Xf ⊆ U")
+    eps = float(tol.bound(max(abs(lo), abs(hi), 1.0)))
+    if T.is_empty:  # margin: the whole range is missed
+        return make_check("tracking.reference_range", sub, -(hi - lo) - eps - 1.0, eps,
+                          statement=statement, admissible_range=None,
+                          counterexample={"reference": lo, "admissible_range": None,
+                                          "why": "no target at all is admissible for this Xf, K"})
+    A, b, Ae, be = T._raw_h()
+    c = np.concatenate([C.ravel(), np.zeros(system.m)])
+    top = lp.maximize(c, A, b, Ae, be, tol)
+    bottom = lp.maximize(-c, A, b, Ae, be, tol)
+    if lp.INFEASIBLE in (top.status, bottom.status):  # T was non-empty: solvers disagree
+        return make_check("tracking.reference_range", sub, np.nan, eps, statement=statement,
+                          confirmed=False,
+                          reason=f"range LPs disagree with the emptiness test ({top.status}, "
+                                 f"{bottom.status})")
+    y_max, y_min = top.value, -bottom.value  # +-inf where the output is unbounded over T
+    margin = min(y_max - hi, lo - y_min)
+    worst = hi if y_max - hi <= lo - y_min else lo
+    confirmed = True
+    if margin < -eps:  # re-check the counterexample: no admissible target reaches it
+        pinned = lp.maximize(np.zeros(len(c)), A, b, np.vstack([Ae, c]), np.append(be, worst), tol)
+        confirmed = pinned.status == lp.INFEASIBLE
+    return make_check("tracking.reference_range", sub, margin, eps, statement=statement,
+                      counterexample={"reference": worst, "admissible_range": [y_min, y_max]},
+                      confirmed=confirmed, admissible_range=[y_min, y_max],
+                      targets=[None if r.x is None else r.x.tolist() for r in (bottom, top)])

@@ -75,7 +75,7 @@ class Polytope:
     """
 
     __slots__ = ("_n", "_tol", "_A", "_b", "_Ae", "_be", "_min", "_V", "_R", "_L",
-                 "_empty", "_bounded", "_cheb", "_vmin")
+                 "_empty", "_bounded", "_cheb", "_vmin", "_member")
     __hash__ = None  # equality is geometric (mutual containment), not hashable
 
     def __init__(self, A, b, Ae=None, be=None, *, tol: Tolerance | None = None):
@@ -119,6 +119,7 @@ class Polytope:
         self._bounded = None
         self._cheb = None
         self._vmin = False
+        self._member = None  # (A, b + tol, Ae, be, tol(be)) for point membership
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -331,19 +332,27 @@ class Polytope:
             return self._contains_set(other)
         X = np.asarray(other, dtype=float)
         single = X.ndim == 1
+        if single and len(X) == self._n and self._member is not None:
+            # The hot path of closed-loop campaigns: one point, few array operations.
+            if not np.isfinite(X).all():
+                raise InvalidInputError("points contain NaN or Inf")
+            A, b_tol, Ae, be, be_tol = self._member
+            return bool((A @ X <= b_tol).all()) and (
+                not len(be) or bool((np.abs(Ae @ X - be) <= be_tol).all()))
         X = np.atleast_2d(X)
         if X.shape[1] != self._n:
             raise InvalidInputError(f"points must have {self._n} coordinates, got shape {X.shape}")
         if not np.all(np.isfinite(X)):
             raise InvalidInputError("points contain NaN or Inf")
         if self.is_empty:
-            out = np.zeros(len(X), bool)
-        else:
+            return False if single else np.zeros(len(X), bool)
+        if self._member is None:
             A, b, Ae, be = self._raw_h()
-            eps = self._tol.bound(b)
-            out = np.all(X @ A.T <= b + eps, axis=1)
-            if len(be):
-                out &= np.all(np.abs(X @ Ae.T - be) <= self._tol.bound(be), axis=1)
+            self._member = (A, b + self._tol.bound(b), Ae, be, self._tol.bound(be))
+        A, b_tol, Ae, be, be_tol = self._member
+        out = np.all(X @ A.T <= b_tol, axis=1)
+        if len(be):
+            out &= np.all(np.abs(X @ Ae.T - be) <= be_tol, axis=1)
         return bool(out[0]) if single else out
 
     def _contains_set(self, Q: Polytope) -> bool:
@@ -404,6 +413,7 @@ class Polytope:
         for slot in Polytope.__slots__:
             object.__setattr__(P, slot, getattr(self, slot))
         P._tol = resolve(tol)
+        P._member = None  # membership bounds depend on the tolerance
         return P
 
     def __eq__(self, other) -> bool:

@@ -22,7 +22,7 @@ from mpcverify.campaign import CampaignSpec, initial_states, linear_plant, run_c
 from mpcverify.lqr import lqr
 from mpcverify.results import CheckResult, make_check
 from mpcverify.sets import controllable_set, feasible_set_contains, lqr_terminal_set
-from mpcverify.terminal import check_terminal_ingredients
+from mpcverify.terminal import check_reference_range, check_terminal_ingredients
 from polyset import DEFAULT
 
 from .config import AnalysisConfig, SubsystemSpec
@@ -221,6 +221,10 @@ def tracking_over_references(quick: bool, seed: int, workers: int = 1, scheduler
         ctrl = _make_tracking(sub.name)
         mpc = ctrl.mpc
         span = np.pi / 4 if sub.name == "yaw" else 2.0
+        C = np.zeros((1, ctrl.system.n))
+        C[0, sub.output] = 1.0
+        checks.append(check_reference_range(ctrl.system, mpc.K, mpc.Xf, C, -span, span,
+                                            name=sub.name))
         for j, r in enumerate(np.linspace(-span, span, 3 if quick else 5)):
             xs, us, exact = ctrl.target(r)
             cert = check_terminal_ingredients(ctrl.system, mpc.Q, mpc.R, mpc.K, mpc.P, mpc.Xf,

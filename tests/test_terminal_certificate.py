@@ -2,6 +2,7 @@
 counterexamples that really violate the condition."""
 
 import numpy as np
+import pytest
 from conftest_systems import double_integrator
 
 from mpcverify import check_terminal_ingredients, lqr, lqr_terminal_set
@@ -96,3 +97,23 @@ def test_assertion_helpers_name_the_violation():
         assert "terminal.lyapunov_decrease" in str(exc) and "counterexample" in str(exc)
     else:
         raise AssertionError("assert_terminal_ingredients accepted Vf = x'Qx")
+
+
+def test_reference_range_is_certified_for_every_target_or_refuted_at_its_end():
+    """Double integrator: steady states are x_s = (c, 0), u_s = 0, so the shifted terminal
+    set stays in X = [-5, 5]^2 exactly for |c| <= 5 - max_{Xf} x1."""
+    from mpcverify import check_reference_range
+
+    C = np.array([[1.0, 0.0]])
+    reach = 5.0 - XF.support(np.array([1.0, 0.0]))
+    ok = check_reference_range(SYS, K, XF, C, -0.9 * reach, 0.9 * reach)
+    assert ok.verdict == "pass"
+    assert np.allclose(ok.details["admissible_range"], [-reach, reach], atol=1e-9)
+    for target in ok.details["targets"]:  # the extreme targets really are admissible
+        xs, us = np.array(target[:2]), np.array(target[2:])
+        assert np.allclose(SYS.A @ xs + SYS.B @ us, xs, atol=1e-9)
+        assert SYS.X.contains(XF.translate(xs))
+    bad = check_reference_range(SYS, K, XF, C, -1.0, 5.0)
+    assert bad.verdict == "fail"
+    assert bad.counterexample["reference"] == 5.0
+    assert bad.margin == pytest.approx(reach - 5.0, abs=1e-9)
