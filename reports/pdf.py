@@ -149,14 +149,13 @@ def write_pdf(res: dict, path) -> None:
         story += [Spacer(1, 0.3 * cm), t, _img(figures.closed_loop_figure(sub), 17), PageBreak()]
     plant = res["plant"]
     if plant:
-        story.append(Paragraph("The nonlinear plant", h1))
-        story.append(Paragraph(
-            "The four tracking controllers (seed Table 2) merged into rotor commands, the "
-            "offset-free z-controller with a -0.1 bias on every rotor, and the nonlinear MPC, each "
-            "flown along the 'MPC' path on the nonlinear model (adaptive RK45, rtol 1e-8).", body))
         steps = plant.get("tracking_steps")
         if steps:
-            story.append(Paragraph("Tracking task: steps to x = y = z = -2 m, yaw = π/4", h2))
+            story.append(Paragraph("Tracking task: steps to x = y = z = -2 m, yaw = π/4", h1))
+            story.append(Paragraph(
+                "Each subsystem from rest to its reference with the seed's Table 2 tracking MPC, on "
+                "its linear model (Ts = 0.2 s). Settling time: the first time after which the "
+                "output stays within 5% of the initial error.", body))
             rows = [["subsystem", "reference", "settling time [s] (5% band)", "final error",
                      "feasible", "in X", "in U"]]
             for name, run in steps.items():
@@ -166,7 +165,12 @@ def write_pdf(res: dict, path) -> None:
             t = Table(rows)
             t.setStyle(TableStyle([("FONTSIZE", (0, 0), (-1, -1), 7),
                                    ("GRID", (0, 0), (-1, -1), 0.25, colors.grey)]))
-            story += [t, _img(figures.tracking_steps_figure(steps), 17)]
+            story += [t, _img(figures.tracking_steps_figure(steps), 17), PageBreak()]
+        story.append(Paragraph("The nonlinear plant", h1))
+        story.append(Paragraph(
+            "The four tracking controllers (seed Table 2) merged into rotor commands, the "
+            "offset-free z-controller with a -0.1 bias on every rotor, and the nonlinear MPC, each "
+            "flown along the 'MPC' path on the nonlinear model (adaptive RK45, rtol 1e-8).", body))
         story.append(Paragraph("Along the 'MPC' path", h2))
         story.append(_img(figures.path_figure(plant), 17))
         story.append(_img(figures.states_inputs_figure(plant), 17))
