@@ -2,7 +2,7 @@
 
 Source: the MPT3 test suite (Herceg, Kvasnica, Jones & Morari, "Multi-Parametric Toolbox 3.0",
 ECC 2013; repository kvasnica/mpt3, directory ``source/mpt/tests/ui/ltisystem``). Every case
-uses MPT's ``Double_Integrator`` demo system
+uses MPT's ``Double_Integrator`` demo system (input bounds changed where a case says so)
 
     x+ = [[1, 1], [0, 1]] x + [[1], [0.5]] u,   |x_i| <= 5,   |u| <= 1,   Q = I,   R = 1.
 
@@ -50,6 +50,23 @@ def test_lqr_terminal_set_matches_mpt3_LQRSet_01():
     assert res.converged
     same_set(res.set, reference)
     assert res.set.n_constraints == 6
+
+
+def test_lqr_terminal_set_with_asymmetric_input_matches_mpt3_LQRSet_02():
+    """``test_ltisystem_LQRSet_02.m``: the same law with -0.5 <= u <= 0.6."""
+    H = np.array([
+        [0.135017323795083, -0.280916176928742, 0.6],
+        [-0.135017323795083, 0.280916176928742, 0.5],
+        [-0.00533643109831475, -0.529404762529573, 0.6],
+        [0.00533643109831475, 0.529404762529573, 0.5],
+        [-0.519754007452359, -0.939957536022068, 0.6],
+        [0.519754007452359, 0.939957536022068, 0.5],
+    ])
+    system = LinearSystem(SYS.A, SYS.B, SYS.X, Polytope.from_box([-0.5], [0.6]))
+    K, _ = lqr(system.A, system.B, np.eye(2), np.eye(1))
+    res = lqr_terminal_set(system, K)
+    assert res.converged
+    same_set(res.set, Polytope(H[:, :2], H[:, 2]))
 
 
 def test_control_invariant_set_matches_mpt3_CinfSet_01_system_constraints():
