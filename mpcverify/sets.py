@@ -90,7 +90,6 @@ def _spectral_radius(A) -> float:
 
 
 # ----------------------------------------------------------------------------- O∞
-_POOL_SIZE = 256  # witness points kept (the most recent LP optima and their preimages)
 
 def max_positive_invariant(
     A_cl,
@@ -112,9 +111,7 @@ def max_positive_invariant(
 
     LPs are spent only where needed: a row redundant at step ``k`` stays redundant at every
     later step (``x ∈ O_k`` implies ``A x ∈ O_{k-1}``), so only shifts of rows that were not
-    redundant are candidates; a candidate violated by a known point of ``O_{k-1}`` (an earlier
-    LP optimum or its preimage under ``A_cl``) is added without an LP. ``details`` counts both
-    (``lp_count``, ``witness_count``).
+    redundant are candidates (``details["lp_count"]`` counts the LPs).
 
     ``A_cl`` must be strictly stable (spectral radius < 1), otherwise
     :class:`UnstableClosedLoopError`. For a strictly stable ``A_cl`` and bounded ``X`` with 0
@@ -141,6 +138,8 @@ def max_positive_invariant(
     # Rows of the current iterate O_{k-1} (unit normals) live in a growing buffer; the LP for a
     # candidate sees the buffer's first ``count`` rows plus the candidate itself as a cap row.
     norms = np.linalg.norm(H, axis=1)
+    nonzero = norms > 1e-300  # a zero row reads 0 <= h_j, true since X is not empty
+    H, h, norms = H[nonzero], h[nonzero], norms[nonzero]
     buf_A = np.zeros((max(64, 4 * len(h)), n))
     buf_b = np.zeros(len(buf_A))
     count = len(h)
@@ -148,15 +147,12 @@ def max_positive_invariant(
     Ak = np.eye(n)
     shrink = np.zeros(len(h))
     intermediates = [Polytope(buf_A[:count], buf_b[:count], tol=tol)] if keep_intermediates else None
-    # Witness pool: points of earlier LPs and their preimages under A_cl. A pool point inside
-    # O_{k-1} that violates a candidate row proves the row non-redundant without an LP.
-    A_inv = np.linalg.inv(A_cl) if np.linalg.cond(A_cl) < 1e8 else None
-    pool: list[np.ndarray] = []
+    optima: list[np.ndarray] = []  # LP optima: they spread over the set, targets for ray shooting
     # Row j of step k is only a candidate if row j of step k-1 was not redundant: if
     # H_j A^k x <= h_j holds on O_{k-1}, then for x in O_k (so A x in O_{k-1}, robustly
     # A x + w in O_{k-1}) H_j A^{k+1} x <= h_j holds too (with the shrink of W).
     active = np.ones(len(h), bool)
-    lp_count = witness_count = 0
+    lp_count = 0
     for k in range(1, max_iter + 1):
         if W is not None:
             shrink = shrink + W.support(H @ Ak)
@@ -164,11 +160,6 @@ def max_positive_invariant(
         cand, cand_b = H @ Ak, h - shrink
         cnorms = np.linalg.norm(cand, axis=1)
         R, r = buf_A[:count], buf_b[:count]
-        eps = tol.bound(float(np.abs(r).max(initial=1.0)))
-        witnesses = np.zeros((0, n))
-        if pool:
-            P = np.array(pool)
-            witnesses = P[(P @ R.T - r <= eps).all(axis=1)]
         added, margins = [], []
         for j in np.flatnonzero(active):
             a, beta, nrm = cand[j], cand_b[j], cnorms[j]
@@ -179,10 +170,6 @@ def max_positive_invariant(
                 active[j] = False
                 continue
             an, bn = a / nrm, beta / nrm
-            if len(witnesses) and float((witnesses @ an).max()) > bn + 2 * tol.bound(bn):
-                witness_count += 1
-                added.append((an, bn))
-                continue
             # The cap row a'x <= beta + 1 keeps the LP bounded (the iterate may be unbounded
             # early on); redundancy is decided below the cap, so the cap changes no verdict.
             buf_A[count], buf_b[count] = an, bn + 1.0
@@ -198,20 +185,16 @@ def max_positive_invariant(
                 added.append((an, bn))
             else:
                 active[j] = False  # redundant now, so redundant at every later step
-            pool.append(res.x)
-            if A_inv is not None:
-                pool.append(A_inv @ res.x)
-            del pool[:-_POOL_SIZE]
-            witnesses = np.vstack([witnesses, res.x[None, :]])  # in O_{k-1} as well
+            optima.append(res.x)
         if not added:
-            try:  # the LP optima so far spread over the set: good targets for ray shooting
-                S = Polytope._from_minimal(*minimal_hrep(R, r, tol=tol, ray_targets=pool), tol=tol)
+            try:
+                S = Polytope._from_minimal(*minimal_hrep(R, r, tol=tol, ray_targets=optima), tol=tol)
             except EmptySetError:
                 S = Polytope.empty(n)
             return SetResult(S, name, k - 1, True, tol, intermediates, {
                 "determination_index": k - 1,
                 "certificate_margin": float(min(margins)) if margins else float("inf"),
-                "lp_count": lp_count, "witness_count": witness_count, "spectral_radius": rho,
+                "lp_count": lp_count, "spectral_radius": rho,
                 "statement": "every row of O_{k+1} is redundant over O_k",
             })
         if count + len(added) + 1 > len(buf_A):
@@ -227,7 +210,6 @@ def max_positive_invariant(
     return SetResult(S, name, max_iter, False, tol, intermediates, {
         "reason": f"iteration limit {max_iter} reached; the last iterate is an outer "
                   "approximation of O_inf, not O_inf", "lp_count": lp_count,
-        "witness_count": witness_count,
     })
 
 
