@@ -166,12 +166,13 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
     A, b, opposite = _dedupe_parallel(A, b, tol)
 
     implicit = set()
-    for i, j in opposite:
-        width = b[i] + b[j]
-        if width < -tol.bound(max(abs(b[i]), abs(b[j]))):
+    if opposite:  # a slab a'x <= b_i, -a'x <= b_j has width b_i + b_j
+        pairs = np.array(opposite)
+        width = b[pairs[:, 0]] + b[pairs[:, 1]]
+        bound = tol.bound(np.maximum(np.abs(b[pairs[:, 0]]), np.abs(b[pairs[:, 1]])))
+        if np.any(width < -bound):
             raise EmptySetError("two opposite half-spaces do not meet: the set is empty")
-        if width <= tol.bound(max(abs(b[i]), abs(b[j]))):
-            implicit.update((i, j))
+        implicit.update(pairs[width <= bound].ravel().tolist())
 
     center, radius = lp.chebyshev_ball(A, b, Ae, be, tol)
     if radius < -tol.bound(np.max(np.abs(b), initial=1.0)) or not np.all(np.isfinite(center)):
@@ -212,15 +213,19 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
         proj = N @ N.T
     else:
         proj = np.eye(n)
-    # Rays along the row normals and isotropic directions first; rays shaped by the Dikin
-    # ellipsoid (and toward the caller's targets) only while rows remain undecided.
-    dirs = np.vstack([A, _gaussian(2 * n + 8, n, rng_seed)]) @ proj
-    certain = _ray_shoot(A, b, center, dirs)
+    # Rays along the row normals and isotropic directions; rays shaped by the Dikin ellipsoid
+    # (and toward the caller's targets) while rows remain undecided.
+    # Sets with few rows per dimension (boxes, simplices) are usually decided by the first.
+    dirs = [A @ proj, _gaussian(2 * n + 8, n, rng_seed) @ proj]
+    certain: set[int] = set()
+    if m <= 4 * n:
+        certain = _ray_shoot(A, b, center, np.vstack(dirs))
+        dirs = []
     if len(certain) < m:
-        more = [_dikin_directions(A, b, center, proj, int(min(256, max(64, 2 * m))), rng_seed)]
+        dirs.append(_dikin_directions(A, b, center, proj, int(min(256, max(64, 2 * m))), rng_seed))
         if ray_targets is not None and len(ray_targets):
-            more.append((np.asarray(ray_targets, float) - center) @ proj)
-        certain |= _ray_shoot(A, b, center, np.vstack(more))
+            dirs.append((np.asarray(ray_targets, float) - center) @ proj)
+        certain |= _ray_shoot(A, b, center, np.vstack(dirs))
     alive = np.ones(m, bool)
     # Dropped rows stay in the LP with offset 1e30, which DAQP treats as no bound: a row found
     # redundant must not help certify another (two rows may each imply the other).
