@@ -15,8 +15,9 @@ Work happens in coordinates of the affine hull, so lower-dimensional sets are ha
 same full-dimensional machinery (dimension 0 and 1 directly).
 
 * V -> H: Qhull's facets (validated), else cddlib's (validated).
-* H -> V: cddlib with both row orders, else the exact rational engine (:mod:`polyset.exact`)
-  for small cases; each candidate validated. Unbounded sets (rays, lines) come from cddlib and
+* H -> V: cddlib with both row orders, else Qhull's halfspace intersection (bounded sets),
+  else the exact rational engine (:mod:`polyset.exact`) for small cases; each candidate
+  validated. Unbounded sets (rays, lines) come from cddlib and
   get the partial check (generators satisfy the constraints, every facet is supported).
 
 If no candidate validates, :class:`NumericalError` is raised. Nothing is invented.
@@ -160,6 +161,26 @@ def _hull_frame(Ae, be, n):
     return x0, N
 
 
+def _qhull_vertices(A, b, tol: Tolerance) -> np.ndarray | None:
+    """Vertices of a bounded, full-dimensional ``{A x <= b}`` by Qhull's halfspace
+    intersection around the Chebyshev center, or ``None`` when that does not apply."""
+    from scipy.spatial import HalfspaceIntersection
+
+    from .lp import chebyshev_ball
+
+    if A.shape[1] < 2:
+        return None
+    center, radius = chebyshev_ball(A, b, tol=tol)
+    if not np.isfinite(radius) or radius <= tol.bound(np.max(np.abs(b), initial=1.0)):
+        return None
+    try:
+        hs = HalfspaceIntersection(np.column_stack([A, -b]), center)
+    except (QhullError, ValueError):
+        return None
+    V = hs.intersections
+    return V if np.all(np.isfinite(V)) else None
+
+
 def h_to_v(A, b, Ae=None, be=None, tol: Tolerance | None = None):
     """Vertices, rays and lines ``(V, R, L)`` of a non-empty ``{A x <= b, Ae x = be}``.
 
@@ -196,6 +217,14 @@ def h_to_v(A, b, Ae=None, be=None, tol: Tolerance | None = None):
             if _supported(Az, bz, V, R, k - len(L), tol):
                 return lift(V), R @ N.T, L @ N.T
             errors.append(f"cdd ({order.name}): generators failed validation")
+    # Qhull, an algorithm independent of cddlib: the vertices of a bounded set are the
+    # intersections of its facets, enumerated in the dual around an interior point.
+    V = _qhull_vertices(Az, bz, tol)
+    if V is not None:
+        V = _unique_rows(V, tol)
+        if _complete_check(Az, bz, V, tol):
+            return lift(V), Z, Z
+        errors.append("Qhull halfspace intersection: vertices failed the complete check")
     if len(bz) and comb(len(bz), k) <= MAX_SUBSETS:
         Vq = exact_vertices(Az, bz)
         V = np.array([[float(x) for x in v] for v in Vq]).reshape(-1, k)

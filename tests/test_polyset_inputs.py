@@ -180,3 +180,18 @@ def test_lp_certificate_judges_each_row_on_its_own_scale():
     c, r = lp.chebyshev_ball(A, b)
     assert r == pytest.approx(1e-3, abs=1e-9)
     assert np.all(A @ c + r <= b + 1e-8)
+
+
+def test_h_to_v_when_cdd_loses_vertices_in_both_row_orders():
+    """Regression (found by the deep hypothesis profile): a 4-D polytope with 57 facets and
+    17 vertices, rows in canonical order, for which floating-point cddlib returns only 14
+    vertices in both row orders. The complete check rejects both; Qhull's halfspace
+    intersection gives the right 17 (the exact engine is out of reach: C(57, 4) subsets)."""
+    from pathlib import Path
+
+    data = np.load(Path(__file__).parent / "data" / "h_to_v_cdd_fails_both_orders.npz")
+    P = Polytope(data["A"], data["b"])
+    V = P.vertices
+    assert V.shape == data["V"].shape
+    dist = np.linalg.norm(data["V"][:, None, :] - V[None, :, :], axis=2).min(axis=1)
+    assert dist.max() < 1e-7
