@@ -77,6 +77,7 @@ class LinearMPC:
         Rbar = np.kron(np.eye(self.N), self.R)
         self.Qbar, self.Rbar = Qbar, Rbar
         self.H = 2 * (Gam.T @ Qbar @ Gam + Rbar)
+        self._x_cost = Phi.T @ Qbar @ Phi  # V_N(x) = 1/2 U'HU + (F x)'U + x' (Phi'Qbar Phi) x
         self.F = 2 * Gam.T @ Qbar @ Phi
         # f = F x0 + F_xs x_s + F_us u_s  (deviation cost around a target)
         self.F_xs = -2 * Gam.T @ Qbar @ np.tile(np.eye(n), (self.N + 1, 1))
@@ -114,14 +115,14 @@ class LinearMPC:
         U, val, status, dt = qp.solve(x, f)
         if U is None:
             return ControlResult(None, False, status, solve_time=dt)
-        d = self.Phi @ x
-        if reference is not None:
-            d = d - np.tile(xs, N + 1)
-        const = float(d @ self.Qbar @ d)
-        if reference is not None:
+        free = self.Phi @ x  # the free response: predicted states with U = 0
+        if reference is None:
+            const = float(x @ self._x_cost @ x)
+        else:
+            d = free - np.tile(xs, N + 1)
             Us = np.tile(us, N)
-            const += float(Us @ self.Rbar @ Us)
-        Xp = (self.Phi @ x + self.Gam @ U).reshape(N + 1, n)
+            const = float(d @ self.Qbar @ d) + float(Us @ self.Rbar @ Us)
+        Xp = (free + self.Gam @ U).reshape(N + 1, n)
         Up = U.reshape(N, m)
         return ControlResult(Up[0].copy(), True, status, val + const, Xp, Up, dt)
 
