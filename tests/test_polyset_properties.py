@@ -9,7 +9,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 from strategies import polytope_pairs, polytopes, seeds, small_boxes
 
-from polyset import Polytope, convex_hull, project
+from polyset import Polytope, convex_hull, lp, project
 
 TOL = 1e-6
 
@@ -216,15 +216,24 @@ def test_minimal_representation_does_not_depend_on_row_order(P, seed):
 
 @given(polytopes())
 def test_every_facet_is_irredundant(P):
-    """Witness per facet: a point just beyond it that violates that row only, so removing
-    the row would change the set."""
+    """Every row carries at least ``dim`` vertices, and removing it changes the set beyond
+    tolerance: some point satisfies every other row and violates this one by more than
+    ``tol.bound(b_i)`` (the witness is re-checked here, not taken from the solver).
+
+    A plain "centroid of the facet plus 1e-6 outward" witness is not enough: hulls of nearly
+    coplanar points have facets 1e-7 rad apart, which are distinct to tolerance (they cut
+    slivers thicker than 1e-8) yet all violated by a 1e-6 step."""
     A, b, V = P.A, P.b, P.vertices
+    tol = P.tol
     for i in range(len(b)):
         on = V[np.abs(V @ A[i] - b[i]) <= 1e-7]
         assert len(on) >= P.dim
-        p = on.mean(axis=0) + 1e-6 * A[i]
-        slack = b - A @ p
-        assert slack[i] < 0 and np.all(np.delete(slack, i) > 0)
+        others = np.delete(np.arange(len(b)), i)
+        res = lp.maximize(A[i], np.vstack([A[others], A[i]]), np.r_[b[others], b[i] + 1.0])
+        x = res.x
+        assert res.status == lp.OPTIMAL
+        assert A[i] @ x - b[i] > tol.bound(b[i])
+        assert np.all(A[others] @ x - b[others] <= tol.bound(b[others]))
 
 
 @given(polytopes())
@@ -242,11 +251,16 @@ def test_difference_by_a_point_is_a_translation(P, seed):
 
 @given(polytopes(), seeds())
 def test_far_translate_is_disjoint(P, seed):
+    """Beyond the bounding box the translate is disjoint; by half a difference of two
+    vertices it meets P (P + d meets P iff d ∈ P - P, and P - P is convex and symmetric).
+    Half the box width is not enough: a thin diagonal sliver can miss itself."""
     lo, hi = P.bounding_box()
     shift = np.zeros(P.dim)
     shift[0] = (hi - lo)[0] + 1.0
     assert P.is_disjoint(P.translate(shift))
-    assert not P.is_disjoint(P.translate(shift * 0.5))
+    V = P.vertices
+    i, j = np.random.default_rng(seed).integers(len(V), size=2)
+    assert not P.is_disjoint(P.translate(0.5 * (V[i] - V[j])))
 
 
 @given(polytopes(), seeds())
