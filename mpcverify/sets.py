@@ -188,7 +188,8 @@ def max_positive_invariant(
             optima.append(res.x)
         if not added:
             try:
-                S = Polytope._from_minimal(*minimal_hrep(R, r, tol=tol, ray_targets=optima), tol=tol)
+                S = Polytope._from_minimal(*minimal_hrep(R, r, tol=tol, ray_targets=optima,
+                                                         dedupe=False), tol=tol)
             except EmptySetError:
                 S = Polytope.empty(n)
             return SetResult(S, name, k - 1, True, tol, intermediates, {

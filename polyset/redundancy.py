@@ -144,12 +144,15 @@ def _dikin_directions(A, b, center, proj, count: int, seed: int) -> np.ndarray:
 
 
 def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed: int = 0,
-                 ray_targets=None):
+                 ray_targets=None, dedupe: bool = True):
     """Minimal, canonical ``(A, b, Ae, be)``; raises :class:`EmptySetError` if the set is empty.
 
     ``ray_targets`` (optional, k x n) are points a caller already has around the set, such as
     the optimizers of earlier LPs: step 2 also shoots a ray toward each of them. They only
-    steer where rays go; any point is a valid target.
+    steer where rays go; any point is a valid target. ``dedupe=False`` skips step 1 for callers
+    whose rows are already distinct: parallel and opposite rows are then found by the LPs
+    (a duplicate is redundant given its twin; a thin slab shows as a zero Chebyshev radius,
+    which triggers the implicit-equality search), only more slowly.
     """
     tol = resolve(tol)
     A = np.asarray(A, float)
@@ -163,7 +166,7 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
         raise EmptySetError("a row reads 0 <= c with c < 0: the set is empty")
     A, b = A[~zero], b[~zero]
     Ae, be = _reduce_equalities(Ae, be, tol)
-    A, b, opposite = _dedupe_parallel(A, b, tol)
+    A, b, opposite = _dedupe_parallel(A, b, tol) if dedupe else (A, b, [])
 
     implicit = set()
     if opposite:  # a slab a'x <= b_i, -a'x <= b_j has width b_i + b_j

@@ -195,3 +195,21 @@ def test_h_to_v_when_cdd_loses_vertices_in_both_row_orders():
     assert V.shape == data["V"].shape
     dist = np.linalg.norm(data["V"][:, None, :] - V[None, :, :], axis=2).min(axis=1)
     assert dist.max() < 1e-7
+
+
+def test_minimal_form_without_dedupe_finds_duplicates_and_slabs_by_lp():
+    """``minimal_hrep(dedupe=False)`` (used where rows are known distinct) still returns the
+    same minimal form when they are not: duplicates, looser parallel rows and a zero-width
+    slab (an implicit equality)."""
+    from polyset.redundancy import minimal_hrep
+
+    rng = np.random.default_rng(2)
+    A0 = rng.normal(size=(12, 3))
+    A = np.vstack([A0, A0, 2 * A0[:3], [[1.0, 1.0, 0.0]], [[-1.0, -1.0, 0.0]]])
+    b = np.r_[np.ones(12), np.ones(12), 2 * np.ones(3) + 0.5, 0.2, -0.2]
+    ref = minimal_hrep(A, b)
+    got = minimal_hrep(A, b, dedupe=False)
+    for r, g in zip(ref, got):
+        assert r.shape == g.shape
+    assert Polytope(ref[0], ref[1], ref[2], ref[3]) == Polytope(got[0], got[1], got[2], got[3])
+    assert len(got[3]) == 1  # the slab became one equality
