@@ -32,30 +32,27 @@ class CondensedQP:
         self.H = np.ascontiguousarray((H + H.T) / 2)
         norms = np.linalg.norm(G, axis=1)
         keep = norms > 0
-        self.Gc, self.wc, self.Ec = G[~keep], w[~keep], E[~keep]  # rows free of U: 0 <= w + E x0
-        self.G = np.ascontiguousarray(G[keep] / norms[keep, None])
-        self.w = w[keep] / norms[keep]
-        self.E = np.ascontiguousarray(E[keep] / norms[keep, None])
-        # One product gives the QP's bounds and the U-free rows: [w; wc] + [E; Ec] x0.
-        self._m = len(self.w)
-        self._w_all = np.concatenate([self.w, self.wc])
-        self._E_all = np.ascontiguousarray(np.vstack([self.E, self.Ec]))
         self.tol = resolve(tol)
+        # Rows with U are normalized and handed to DAQP; rows free of U (0 <= w + E x0) only
+        # check x0, each to its own bound of the policy, which is added to its offset here.
+        # Both sit in one stack, so one product gives all bounds: w + E x0.
+        self.G = np.ascontiguousarray(G[keep] / norms[keep, None])
+        self.w = np.concatenate([w[keep] / norms[keep], w[~keep] + self.tol.bound(w[~keep])])
+        self.E = np.ascontiguousarray(np.vstack([E[keep] / norms[keep, None], E[~keep]]))
+        self._m = int(keep.sum())
+        self._has_free = not keep.all()
         self.primal_tol = primal_tol
-        self._lower = np.full(len(self.w), -1e30)
-        self._sense = np.zeros(len(self.w), dtype=np.int32)
-        self._ctol = float(self.tol.bound(np.max(np.abs(self.wc), initial=1.0)))
-        self._min_bound = self.tol.absolute + self.tol.relative  # tol.bound(b) for |b| <= 1
+        self._lower = np.full(self._m, -1e30)
+        self._sense = np.zeros(self._m, dtype=np.int32)
+        self._min_bound = self.tol.bound(0.0)  # the smallest bound of the policy
         self._model = None
 
     def _workspace(self, f, upper):
-        if self._model is None:
-            self._model = daqp.Model()
-            self._model.setup(self.H, f, self.G, upper, self._lower, self._sense)
-            self._model.settings = {"primal_tol": self.primal_tol}
-        else:
-            self._model.update(f=f, bupper=upper)
-        return self._model
+        model = daqp.Model()
+        model.setup(self.H, f, self.G, upper, self._lower, self._sense)
+        model.settings = {"primal_tol": self.primal_tol}
+        self._model = model
+        return model
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -65,10 +62,10 @@ class CondensedQP:
     def solve(self, x0, f):
         """``(U, value, status, seconds)``; ``U`` is ``None`` unless solved and verified."""
         t0 = time.perf_counter()
-        bounds = self._E_all @ x0
-        bounds += self._w_all
+        bounds = self.E @ x0
+        bounds += self.w
         upper = bounds[:self._m]
-        if len(self.wc) and min(bounds[self._m:].tolist()) < -self._ctol:  # few rows: no ufunc
+        if self._has_free and min(bounds[self._m:].tolist()) < 0.0:  # few rows: no ufunc
             return None, np.nan, "infeasible_initial_state", time.perf_counter() - t0
         model = self._model
         if model is None:
@@ -103,9 +100,8 @@ def solve_dense_qp(H, f, A_in, b_in, A_eq, b_eq, tol: Tolerance | None = None):
     if flag != 1:
         return None
     z = np.asarray(z)
-    bound = tol.bound(float(np.max(np.abs(up), initial=1.0)))
-    if len(b_in) and np.max(A_in @ z - b_in) > bound:
-        return None
-    if len(b_eq) and np.max(np.abs(A_eq @ z - b_eq)) > bound:
-        return None
+    # Each row judged on its unit-normalized scale against its own bound of the policy.
+    for M, rhs, r in ((A_in, b_in, A_in @ z - b_in), (A_eq, b_eq, np.abs(A_eq @ z - b_eq))):
+        if len(rhs) and np.any(r > tol.bound(rhs) * np.maximum(np.linalg.norm(M, axis=1), 1e-300)):
+            return None
     return z
