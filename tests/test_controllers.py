@@ -161,3 +161,16 @@ def test_seed_tasks_settling_times_and_constraints():
         assert seed[name]["settling_time_s"] > 8.0
     for name in seed:
         assert seed[name]["settling_time_s"] > textbook[name]["settling_time_s"]
+
+
+def test_state_outside_X_is_reported_not_solved():
+    """A start state that already violates X (pitch 0.05 > 0.035 rad) is infeasible before
+    any QP is solved; well inside, the problem is solved."""
+    Q, R, N = REGULATOR_TUNING["x"]
+    mpc = LinearMPC(SUBS["x"], Q, R, N)
+    x = np.zeros(4)
+    x[1] = 0.05
+    r = mpc.solve(x)
+    assert not r.feasible and r.u is None and r.status == "infeasible_initial_state"
+    x[1] = 0.02
+    assert mpc.solve(x).feasible
