@@ -151,11 +151,11 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPRes
     r = C @ x - upper
     if me:
         r[m:] = np.abs(r[m:])
-    # The smallest per-row bound is absolute + relative; only a row beyond it needs its own.
-    if r.max() > (tol.absolute + tol.relative if unit_rows else 0.0):
+    # tol.bound(0) is the smallest per-row bound; only a row beyond it needs its own.
+    if r.max() > (tol.bound(0.0) if unit_rows else 0.0):
         if not unit_rows:
             r = r / _row_norms(C)
-        if np.any(r > tol.absolute + tol.relative * np.maximum(1.0, np.abs(upper))):
+        if np.any(r > tol.bound(upper)):
             return None
     cc = float(c @ c)
     cnorm = 1.0 if cc <= 1.0 else cc ** 0.5
@@ -171,11 +171,11 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPRes
         lam[:m] = np.maximum(lam[:m], 0.0)
     primal = float(c @ x)
     gap = abs(float(upper @ lam) - primal)
-    if gap > tol.absolute + tol.relative * max(1.0, abs(primal)):
+    if gap > tol.bound(primal):
         # Judge the gap on the size of the terms of b'y (their cancellation is rounding).
         finite = np.abs(upper) < 1e29  # rows at DAQP's infinity are absent
         terms = float(np.abs(upper[finite]) @ np.abs(lam[finite]))
-        if gap > tol.absolute + tol.relative * max(1.0, abs(primal), terms):
+        if gap > tol.bound(max(abs(primal), terms)):
             return None
     return LPResult(OPTIMAL, primal, x, "daqp")
 
@@ -224,9 +224,7 @@ def _recession_direction(c, A, Ae, tol: Tolerance) -> np.ndarray | None:
     if res.status != 0:
         return None
     d = np.asarray(res.x)
-    if _violation(A, np.zeros(len(A)), Ae2, be2, d) <= tol.bound(1.0):
-        return d
-    return None
+    return d if _feasible(A, np.zeros(len(A)), Ae2, be2, d, tol) else None
 
 
 def maximize(
