@@ -51,23 +51,27 @@ class Tolerance:
             return self.absolute + self.relative * max(1.0, abs(float(scale)))
         return self.absolute + self.relative * np.maximum(1.0, np.abs(scale))
 
-    def same_normal(self, a1: np.ndarray, a2: np.ndarray, scale: float = 1.0) -> bool:
-        """Whether unit normals ``a1``, ``a2`` are equal for a set of size ``scale``.
+    def same_normal_mask(self, A1, A2, scale=1.0) -> np.ndarray:
+        """Whether unit normals are equal for a set of size ``scale``, row by row.
 
         Two hyperplanes with the same offset and normals ``delta`` apart drift by up to
         ``delta * scale`` within a region of radius ``scale``; that drift must stay within
-        :meth:`bound`.
+        :meth:`bound`. ``A1``, ``A2`` are rows (or one row, broadcast); ``scale`` is one
+        number or one per row.
         """
-        return bool(np.linalg.norm(a1 - a2) * max(1.0, abs(scale)) <= self.bound(scale))
+        drift = np.linalg.norm(np.atleast_2d(A1) - A2, axis=-1)
+        return drift * np.maximum(1.0, np.abs(scale)) <= self.bound(np.asarray(scale, float))
 
-    def same_normal_mask(self, A: np.ndarray, a: np.ndarray, scale: float = 1.0) -> np.ndarray:
-        """Vectorized :meth:`same_normal` of every row of ``A`` against ``a``."""
-        return np.linalg.norm(A - a, axis=1) * max(1.0, abs(scale)) <= self.bound(scale)
+    def same_hyperplane_mask(self, A1, b1, A2, b2) -> np.ndarray:
+        """Whether ``a1 x = b1`` and ``a2 x = b2`` (unit normals) are the same hyperplane,
+        row by row: the same normal and offsets within :meth:`bound`, both on the scale of
+        the larger offset."""
+        scale = np.maximum(np.abs(b1), np.abs(b2))
+        return self.same_normal_mask(A1, A2, scale) & (np.abs(np.subtract(b1, b2)) <= self.bound(scale))
 
     def same_hyperplane(self, a1, b1, a2, b2) -> bool:
-        """Whether ``a1 x = b1`` and ``a2 x = b2`` (unit normals) are the same hyperplane."""
-        scale = max(abs(b1), abs(b2))
-        return self.same_normal(a1, a2, scale) and abs(b1 - b2) <= self.bound(scale)
+        """:meth:`same_hyperplane_mask` for one pair."""
+        return bool(self.same_hyperplane_mask(a1, b1, a2, b2).all())
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -87,7 +91,7 @@ def group_equal_rows(A: np.ndarray, b: np.ndarray, tol: Tolerance | None = None,
     ``normals_only``) under the policy share a label. Sort-based, ``O(m log m)``.
 
     Rows are sorted by their rounded coefficients and neighbours compared with
-    :meth:`Tolerance.same_normal` / :meth:`Tolerance.same_hyperplane`; a pair that rounding
+    :meth:`Tolerance.same_normal_mask` / :meth:`Tolerance.same_hyperplane_mask`; a pair that rounding
     separates stays in two groups, which callers must tolerate (a duplicate row is still a
     correct description, and redundancy removal drops it).
     """
@@ -99,14 +103,10 @@ def group_equal_rows(A: np.ndarray, b: np.ndarray, tol: Tolerance | None = None,
     keys = np.round(A if normals_only else np.column_stack([A, b]), 7)
     order = np.lexsort(keys.T[::-1])
     As, bs = A[order], b[order]
-    drift = np.linalg.norm(As[1:] - As[:-1], axis=1)
-    if normals_only:
-        scale = max(1.0, float(np.max(np.abs(b), initial=1.0)))
-        same = drift * scale <= tol.absolute + tol.relative * scale
-    else:  # same_hyperplane, pair by pair, vectorized
-        scale = np.maximum(1.0, np.maximum(np.abs(bs[1:]), np.abs(bs[:-1])))
-        bound = tol.absolute + tol.relative * scale
-        same = (drift * scale <= bound) & (np.abs(bs[1:] - bs[:-1]) <= bound)
+    if normals_only:  # neighbours in the sorted order, on the scale of the whole set
+        same = tol.same_normal_mask(As[1:], As[:-1], float(np.max(np.abs(b), initial=1.0)))
+    else:
+        same = tol.same_hyperplane_mask(As[1:], bs[1:], As[:-1], bs[:-1])
     new_group = np.ones(m, bool)
     new_group[1:] = ~same
     group = np.cumsum(new_group) - 1  # group number along the sorted order
