@@ -331,29 +331,28 @@ class Polytope:
         if isinstance(other, Polytope):
             return self._contains_set(other)
         X = np.asarray(other, dtype=float)
-        single = X.ndim == 1
-        if single and len(X) == self._n and self._member is not None:
-            # The hot path of closed-loop campaigns: one point, few array operations.
-            if not np.isfinite(X).all():
-                raise InvalidInputError("points contain NaN or Inf")
-            A, b_tol, Ae, be, be_tol = self._member
-            return bool((A @ X <= b_tol).all()) and (
-                not len(be) or bool((np.abs(Ae @ X - be) <= be_tol).all()))
-        X = np.atleast_2d(X)
-        if X.shape[1] != self._n:
+        if X.shape[-1:] != (self._n,) or X.ndim > 2:
             raise InvalidInputError(f"points must have {self._n} coordinates, got shape {X.shape}")
-        if not np.all(np.isfinite(X)):
+        if not np.isfinite(X).all():
             raise InvalidInputError("points contain NaN or Inf")
+        single = X.ndim == 1
         if self.is_empty:
             return False if single else np.zeros(len(X), bool)
-        if self._member is None:
-            A, b, Ae, be = self._raw_h()
-            self._member = (A, b + self._tol.bound(b), Ae, be, self._tol.bound(be))
-        A, b_tol, Ae, be, be_tol = self._member
+        A, b_tol, Ae, be, be_tol = self._membership()
+        if single:  # the hot path of closed-loop campaigns: one point, few array operations
+            return bool((A @ X <= b_tol).all()) and (
+                not len(be) or bool((np.abs(Ae @ X - be) <= be_tol).all()))
         out = np.all(X @ A.T <= b_tol, axis=1)
         if len(be):
             out &= np.all(np.abs(X @ Ae.T - be) <= be_tol, axis=1)
-        return bool(out[0]) if single else out
+        return out
+
+    def _membership(self):
+        """``(A, b + tol(b), Ae, be, tol(be))``: the bounds point membership is judged by."""
+        if self._member is None:
+            A, b, Ae, be = self._raw_h()
+            self._member = (A, b + self._tol.bound(b), Ae, be, self._tol.bound(be))
+        return self._member
 
     def _contains_set(self, Q: Polytope) -> bool:
         if Q.dim != self._n:
