@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpcverify.campaign import settling_time
+from mpcverify.campaign import nominal_closed_loop, settling_time
 
 from .mpc import OffsetFreeMPC, TrackingMPC
 from .quadcopter import SUBSYSTEMS, Quadcopter, mpc_reference
@@ -251,16 +251,7 @@ TRACKING_STEPS = {"x": -2.0, "y": -2.0, "z": -2.0, "yaw": float(np.pi / 4)}
 
 def _step_run(system, solve, x0, reference: float, output: int, steps: int) -> dict:
     """Closed loop ``x+ = A x + B u`` of the linear subsystem under ``solve(x)``."""
-    x, X_, U_, feasible = np.asarray(x0, float), [np.asarray(x0, float)], [], True
-    for _ in range(steps):
-        res = solve(x)
-        if not res.feasible:
-            feasible = False
-            break
-        x = system.A @ x + system.B @ res.u
-        X_.append(x)
-        U_.append(res.u)
-    X_, U_ = np.array(X_), np.array(U_).reshape(-1, system.m)
+    X_, U_, feasible = nominal_closed_loop(system, solve, x0, steps)
     y = X_[:, output]
     return {
         "system": system, "reference": reference, "output_index": output, "x": X_, "u": U_,

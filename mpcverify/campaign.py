@@ -313,3 +313,21 @@ def settling_time(y, Ts: float, band: float = 0.05, target: float = 0.0) -> floa
     e = np.asarray(y, float) - target
     bad = np.flatnonzero(np.abs(e) > band * abs(e[0]))
     return float((bad[-1] + 1) * Ts) if len(bad) else 0.0
+
+
+def nominal_closed_loop(system, solve, x0, steps: int):
+    """``x+ = A x + B u`` with ``u = solve(x).u`` from ``x0`` for up to ``steps`` steps.
+
+    Returns ``(X, U, feasible)``: the states (``k+1 x n``), the inputs (``k x m``) and whether
+    every problem was solved; the run stops at the first infeasible problem.
+    """
+    x = np.asarray(x0, float)
+    X, U = [x], []
+    for _ in range(steps):
+        res = solve(x)
+        if not res.feasible:
+            return np.array(X), np.array(U).reshape(-1, system.m), False
+        x = system.A @ x + system.B @ res.u
+        X.append(x)
+        U.append(res.u)
+    return np.array(X), np.array(U).reshape(-1, system.m), True

@@ -18,7 +18,14 @@ from functools import partial
 
 import numpy as np
 
-from mpcverify.campaign import CampaignSpec, initial_states, linear_plant, run_campaign, settling_time
+from mpcverify.campaign import (
+    CampaignSpec,
+    initial_states,
+    linear_plant,
+    nominal_closed_loop,
+    run_campaign,
+    settling_time,
+)
 from mpcverify.lqr import lqr
 from mpcverify.results import CheckResult, make_check
 from mpcverify.sets import controllable_set, feasible_set_contains, lqr_terminal_set
@@ -106,15 +113,7 @@ def analyse_subsystem(spec: SubsystemSpec, *, quick: bool, samples: int, steps: 
         ctrl = _make_mpc(sysk, spec.Q, spec.R, spec.N, variant)
         runs = []
         for x0 in spec.start_states:
-            x, xs_, us_ = np.asarray(x0, float), [np.asarray(x0, float)], []
-            for _ in range(max(steps, 75)):
-                r = ctrl.solve(x)
-                if not r.feasible:
-                    break
-                x = sysk.A @ x + sysk.B @ r.u
-                xs_.append(x)
-                us_.append(r.u)
-            X_, U_ = np.array(xs_), np.array(us_).reshape(-1, sysk.m)
+            X_, U_, _ = nominal_closed_loop(sysk, ctrl.solve, x0, max(steps, 75))
             out_idx = sysk.n - 1
             runs.append({"x0": np.asarray(x0), "x": X_, "u": U_,
                          "settling_time_s": settling_time(X_[:, out_idx], sysk.Ts or 1.0)})
