@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from polyset import Polytope, Tolerance
+from polyset import Polytope, Tolerance, lp
 from polyset.errors import InvalidInputError
 from polyset.polytope import as_matrix
 from polyset.tolerance import resolve
@@ -262,8 +262,6 @@ def check_reference_range(system: LinearSystem, K, Xf: Polytope, C, lo: float, h
     certificate of :func:`check_terminal_ingredients` covers for every target in between
     (invariance and decrease do not depend on the shift of a linear system).
     """
-    from polyset import lp
-
     C = np.atleast_2d(np.asarray(C, float))
     if C.shape != (1, system.n):
         raise InvalidInputError(f"C must be one output row of length {system.n}, got shape {C.shape}")

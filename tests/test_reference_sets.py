@@ -92,15 +92,6 @@ _NO_U_CASE = [  # rows [a1, a2, b] printed by MPT
 ]
 
 
-def test_control_invariant_set_matches_mpt3_CinfSet_01_other_state_box():
-    """Second case: X = [-5, 10] x [-5, 1] replaces the system's state box; U = [-1, 1]."""
-    H = np.array(_NO_U_CASE)
-    system = LinearSystem(SYS.A, SYS.B, Polytope.from_box([-5, -5], [10, 1]), SYS.U)
-    res = max_control_invariant(system)
-    assert res.converged
-    same_set(res.set, Polytope(H[:, :2], H[:, 2]))
-
-
 _SMALL_U_CASE = [
     [-0.707106781186547, -0.707106781186547, 3.88908729652601],
     [-0.316227766016838, -0.948683298050514, 2.29265130362207],
@@ -124,11 +115,15 @@ _SMALL_U_CASE = [
 ]
 
 
-def test_control_invariant_set_matches_mpt3_CinfSet_01_smaller_input():
-    """Third case: U = [-0.5, 0.5] replaces the system's input box; X = [-5, 5]^2."""
-    H = np.array(_SMALL_U_CASE)
-    system = LinearSystem(SYS.A, SYS.B, SYS.X, Polytope.from_box([-0.5], [0.5]))
-    res = max_control_invariant(system)
+@pytest.mark.parametrize("X,U,rows", [
+    (Polytope.from_box([-5, -5], [10, 1]), SYS.U, _NO_U_CASE),
+    (SYS.X, Polytope.from_box([-0.5], [0.5]), _SMALL_U_CASE),
+], ids=["other state box [-5, 10] x [-5, 1]", "smaller input box [-0.5, 0.5]"])
+def test_control_invariant_set_matches_mpt3_CinfSet_01_other_constraints(X, U, rows):
+    """Second and third cases: another state box with the system's U, and the system's X with
+    a smaller input box."""
+    H = np.array(rows)
+    res = max_control_invariant(LinearSystem(SYS.A, SYS.B, X, U))
     assert res.converged
     same_set(res.set, Polytope(H[:, :2], H[:, 2]))
 
