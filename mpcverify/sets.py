@@ -188,7 +188,7 @@ def max_positive_invariant(
             optima.append(res.x)
         if not added:
             try:
-                S = Polytope._from_minimal(*minimal_hrep(R, r, tol=tol, ray_targets=optima,
+                S = Polytope._from_minimal(*minimal_hrep(R, r, tol=tol, ray_targets=optima[-256:],
                                                          dedupe=False), tol=tol)
             except EmptySetError:
                 S = Polytope.empty(n)

@@ -258,7 +258,9 @@ def check_reference_range(system: LinearSystem, K, Xf: Polytope, C, lo: float, h
     The targets form a convex polytope ``T``, so the references they reach form the interval
     ``[min_T C x_s, max_T C x_s]`` (two LPs). Margin ``min(y_max - hi, lo - y_min)``; on failure
     the counterexample is the end of ``[lo, hi]`` outside that interval, with the interval.
-    On success, ``details["targets"]`` holds the two extreme targets, which the shifted
+    When no target is admissible at all (the unshifted ingredients already fail), the verdict
+    is fail with margin ``-(hi - lo + 1)``, i.e. beyond the whole range (there is no interval
+    to measure against). On success, ``details["targets"]`` holds the two extreme targets, which the shifted
     certificate of :func:`check_terminal_ingredients` covers for every target in between
     (invariance and decrease do not depend on the shift of a linear system).
     """
@@ -274,7 +276,7 @@ def check_reference_range(system: LinearSystem, K, Xf: Polytope, C, lo: float, h
                  "x_s + Xf ⊆ X and u_s - K Xf ⊆ U")
     eps = float(tol.bound(max(abs(lo), abs(hi), 1.0)))
     if T.is_empty:  # margin: the whole range is missed
-        return make_check("tracking.reference_range", sub, -(hi - lo) - eps - 1.0, eps,
+        return make_check("tracking.reference_range", sub, -(hi - lo + 1.0), eps,
                           statement=statement, admissible_range=None,
                           counterexample={"reference": lo, "admissible_range": None,
                                           "why": "no target at all is admissible for this Xf, K"})
