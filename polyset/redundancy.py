@@ -26,7 +26,7 @@ import numpy as np
 
 from . import lp
 from .errors import EmptySetError
-from .tolerance import Tolerance, group_equal_rows, normalize_rows, resolve
+from .tolerance import Tolerance, normalize_rows, resolve
 
 _NO_BOUND = 1e30  # DAQP's infinity
 
@@ -39,31 +39,68 @@ def _canonical_order(A: np.ndarray, b: np.ndarray):
     return A[order], b[order]
 
 
+_PROBES: dict[int, np.ndarray] = {}
+
+
+def _sign_probe(n: int) -> np.ndarray:
+    """A fixed unit vector whose entries (square roots of primes) are linearly independent
+    over the rationals: no integer normal is orthogonal to it."""
+    g = _PROBES.get(n)
+    if g is None:
+        primes = [2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53]
+        raw = np.sqrt(np.array([primes[k % len(primes)] + 60 * (k // len(primes))
+                                for k in range(n)], float))
+        g = _PROBES[n] = raw / np.linalg.norm(raw)
+    return g
+
+
 def _dedupe_parallel(A, b, tol: Tolerance):
     """Drop parallel duplicates (keep the tightest); return also opposite pairs.
 
-    One grouping of the normals of ``[A; -A]`` finds both: rows ``i``, ``j`` with the same
-    label among the first half are parallel, row ``i`` and ``m + j`` sharing one are opposite.
+    Normals are flipped to one side of a fixed probe direction, so parallel and opposite rows
+    become equal normals; one sort brings them next to each other. A group of rows with the
+    same flipped normal keeps its tightest row of each sign, and a row of each sign form an
+    opposite pair (a slab). A pair that rounding separates stays apart, which callers tolerate
+    (see :func:`polyset.tolerance.group_equal_rows`).
     """
     m = len(b)
-    if m == 0:
+    if m < 2:
         return A, b, []
     scale = float(np.max(np.abs(b), initial=1.0))
-    labels = group_equal_rows(np.vstack([A, -A]), np.concatenate([b, b]), tol, normals_only=True)
-    own, negated = labels[:m], labels[m:]
-    # Keep the tightest row of each group of parallel rows.
-    order = np.lexsort((b, own))
-    first = np.ones(m, bool)
-    first[1:] = own[order][1:] != own[order][:-1]
-    keep = np.sort(order[first])
-    owner = {int(own[k]): new for new, k in enumerate(keep)}
-    cand = [(owner.get(int(negated[k]), -1), new) for new, k in enumerate(keep)]
-    A, b = A[keep], b[keep]
-    cand = np.array([(i, j) for i, j in cand if 0 <= i < j], dtype=int).reshape(-1, 2)
-    if len(cand) == 0:
+    sign = np.where(A.dot(_sign_probe(A.shape[1])) >= 0.0, 1.0, -1.0)
+    F = A * sign[:, None]
+    order = np.lexsort(np.round(F, 7).T[::-1])
+    Fs = F[order]
+    same = tol.same_normal_mask(Fs[1:], Fs[:-1], scale)
+    if not same.any():
         return A, b, []
-    ok = tol.same_normal_mask(A[cand[:, 0]], -A[cand[:, 1]], scale)
-    return A, b, [tuple(map(int, p)) for p in cand[ok]]
+    # The runs are few and short: plain Python on lists beats numpy calls on tiny arrays.
+    same_l, order_l, sign_l, b_l = same.tolist(), order.tolist(), sign.tolist(), b.tolist()
+    drop = np.zeros(m, bool)
+    dropped: list[int] = []
+    pairs = []
+    start = 0
+    for pos in range(1, m + 1):  # runs of equal flipped normals in the sorted order
+        if pos < m and same_l[pos - 1]:
+            continue
+        if pos - start > 1:
+            tightest = []
+            for side in (1.0, -1.0):
+                rows = [i for i in order_l[start:pos] if sign_l[i] == side]
+                if rows:
+                    best = min(rows, key=lambda i: (b_l[i], i))
+                    dropped += [i for i in rows if i != best]
+                    tightest.append(best)
+            if len(tightest) == 2:
+                pairs.append(sorted(tightest))
+        start = pos
+    drop[dropped] = True
+    keep = np.flatnonzero(~drop)
+    if pairs:
+        P = np.array(pairs)
+        P = P[tol.same_normal_mask(A[P[:, 0]], -A[P[:, 1]], scale)]
+        pairs = (np.cumsum(~drop)[P] - 1).tolist()
+    return A[keep], b[keep], [tuple(p) for p in pairs]
 
 
 def _reduce_equalities(Ae, be, tol: Tolerance):
@@ -277,35 +314,134 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
     return A, b, Ae, be
 
 
+# The dual-hull pass pays for itself once this many rows are left to LPs (one LP costs about
+# 40 us here, Qhull's dual hull about 100 us in 2-4 D); it is tried up to this dimension
+# (in 6-D the vertex count, which the hull enumerates, already makes it slower than LPs).
+_HULL_MIN_UNDECIDED = 4
+_HULL_MAX_DIM = 5
+
+
+def _dual_hull_decisions(A, b, center, tol: Tolerance):
+    """Rows of a bounded, full-dimensional ``{A x <= b}`` (unit rows, no equalities) that its
+    polar's convex hull decides, each decision certified; ``(keep, drop)`` index arrays, or
+    ``None`` when the pass does not apply.
+
+    With slacks ``s = b - A c > 0`` at the interior point ``c``, ``P - c = {y : d_i y <= 1}``
+    for ``d_i = a_i / s_i``, and for bounded ``P`` the non-redundant rows are the vertices of
+    ``conv{d_i}`` (Qhull). Each hull facet ``e' d <= -f`` is a vertex ``v = c + e / (-f)`` of
+    ``P`` (its ``n`` dual points are the rows active there). Nothing Qhull says is taken as
+    it stands:
+
+    * ``drop`` (a dual point inside the hull): the LP ``max a_i x`` over the other rows is
+      certified at the best hull vertex ``v``, exactly as :mod:`polyset.lp` certifies an
+      LP: ``v`` feasible, ``a_i = A_F' lam`` with ``lam >= 0`` on the facet's rows ``F`` (all
+      of them kept), gap ``lam' b_F - a_i v`` within tolerance, and ``a_i v <= b_i + tol``;
+    * ``keep`` (a hull vertex): a witness ``x`` that violates row ``i`` by more than twice the
+      tolerance and satisfies every other row not dropped: the centroid of the hull vertices
+      on facet ``i``, pushed out along ``a_i`` by half the room the other rows leave.
+
+    Rows neither certificate settles are left to the LPs.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    m, n = A.shape
+    s = b - A.dot(center)
+    if not np.all(s > 0):
+        return None
+    try:
+        hull = ConvexHull(A / s[:, None])
+    except (QhullError, ValueError):
+        return None
+    offset = -hull.equations[:, -1]
+    if not np.all(offset > 1e-12 * np.abs(hull.equations[:, :-1]).max(initial=1.0)):
+        return None  # the origin is not inside the polar: P is unbounded (or nearly so)
+    V = center + hull.equations[:, :-1] / offset[:, None]  # candidate vertices of P, (K, n)
+    bound = tol.bound(b)
+    slackV = b[:, None] - A.dot(V.T)  # (m, K)
+    good = np.all(slackV >= -bound[:, None], axis=0)  # the vertices that are feasible
+    simplices = hull.simplices
+    on_hull = np.zeros(m, bool)
+    on_hull[hull.vertices] = True
+    drop = np.zeros(m, bool)
+
+    inside = np.flatnonzero(~on_hull)
+    if len(inside) and good.any():
+        goodV = np.flatnonzero(good)
+        k = goodV[np.argmax(A[inside].dot(V[goodV].T), axis=1)]  # the LP optimum over them
+        F = simplices[k]  # (r, n) rows active at that vertex
+        AF = A[F]  # (r, n, n)
+        try:
+            lam = np.linalg.solve(np.transpose(AF, (0, 2, 1)), A[inside][:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            lam = None
+        if lam is not None:
+            resid = np.einsum("rji,rj->ri", AF, lam) - A[inside]
+            value = np.einsum("ri,ri->r", A[inside], V[k])
+            dual = np.einsum("rj,rj->r", lam, b[F])
+            terms = np.einsum("rj,rj->r", np.abs(lam), np.abs(b[F]))
+            ok = (np.all(lam >= -tol.absolute, axis=1)
+                  & (np.einsum("ri,ri->r", resid, resid) <= tol.absolute ** 2)
+                  & (np.abs(dual - value) <= tol.bound(np.maximum(np.abs(value), terms)))
+                  & (value <= b[inside] + bound[inside]))
+            drop[inside[ok]] = True
+
+    keep = np.zeros(m, bool)
+    rows = np.flatnonzero(on_hull)
+    if len(rows):
+        incidence = np.zeros((m, len(V)))
+        np.put_along_axis(incidence.T, simplices, 1.0, axis=1)
+        incidence[:, ~good] = 0.0
+        count = incidence[rows].sum(axis=1)
+        rows, count = rows[count > 0], count[count > 0]
+        if len(rows):
+            p = incidence[rows].dot(V) / count[:, None]  # a point on facet i, (r, n)
+            G = A.dot(A[rows].T)  # (m, r): how fast each row's slack falls along a_i
+            S = b[:, None] - A.dot(p.T)
+            room = np.full(G.shape, np.inf)
+            np.divide(S, G, out=room, where=G > 1e-12)
+            room[rows, np.arange(len(rows))] = np.inf
+            room[drop] = np.inf
+            step = 0.5 * room.min(axis=0)
+            x = p + np.minimum(step, 1.0)[:, None] * A[rows]  # (r, n)
+            r = A.dot(x.T) - b[:, None]  # (m, r)
+            own = r[rows, np.arange(len(rows))]
+            r[rows, np.arange(len(rows))] = -np.inf
+            r[drop] = -np.inf
+            ok = (own > 2 * bound[rows]) & np.all(r <= 0.0, axis=0)
+            keep[rows[ok]] = True
+    return np.flatnonzero(keep), np.flatnonzero(drop)
+
+
 def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
                       ray_targets=None) -> np.ndarray:
+    """Indices of the rows of a full-dimensional (in its affine hull) set that are facets.
+
+    Bounded sets in low dimension go through the dual hull first (every row at once, each
+    decision certified); otherwise, and for whatever the hull leaves, rays decide facets
+    cheaply and an LP per row decides the rest.
+    """
     m, n = A.shape
-    if len(be):
-        # Shoot inside the affine hull only.
-        N = np.linalg.svd(Ae)[2][np.linalg.matrix_rank(Ae):].T
-        proj = N @ N.T
-    else:
-        proj = np.eye(n)
-    # Rays along the row normals and isotropic directions; rays shaped by the Dikin ellipsoid
-    # (and toward the caller's targets) while rows remain undecided.
-    # Sets with few rows per dimension (boxes, simplices) are usually decided by the first.
-    dirs = [A @ proj, _gaussian(2 * n + 8, n, rng_seed) @ proj]
-    certain: set[int] = set()
-    if m <= 4 * n:
-        certain = _ray_shoot(A, b, center, np.vstack(dirs))
-        dirs = []
-    if len(certain) < m:
-        dirs.append(_dikin_directions(A, b, center, proj, int(min(256, max(64, 2 * m))), rng_seed))
-        if ray_targets is not None and len(ray_targets):
-            dirs.append((np.asarray(ray_targets, float) - center) @ proj)
-        certain |= _ray_shoot(A, b, center, np.vstack(dirs))
     alive = np.ones(m, bool)
+    certain: set[int] = set()
     # Dropped rows stay in the LP with offset 1e30, which DAQP treats as no bound: a row found
     # redundant must not help certify another (two rows may each imply the other).
     A_lp = np.ascontiguousarray(A)
     b_lp = np.array(b, dtype=float)
+    hull_applies = not len(be) and 2 <= n <= _HULL_MAX_DIM
+    decided = None
+    if hull_applies and m > 4 * n:
+        decided = _dual_hull_decisions(A, b, center, tol)
+    if decided is None:
+        certain = _rays_decide(A, b, Ae, be, center, rng_seed, ray_targets, first_only=m <= 4 * n)
+        if hull_applies and m - len(certain) >= _HULL_MIN_UNDECIDED:
+            decided = _dual_hull_decisions(A, b, center, tol)
+    if decided is not None:
+        keep, drop = decided
+        certain |= set(keep.tolist())
+        alive[drop] = False
+        b_lp[drop] = _NO_BOUND
     for i in range(m):
-        if i in certain:
+        if i in certain or not alive[i]:
             continue
         b_lp[i] = b[i] + 1.0  # row i relaxed by 1: the LP stays bounded, the verdict is below it
         res = lp.maximize_trusted(A[i], A_lp, b_lp, Ae, be, tol, unit_rows=True)
@@ -315,3 +451,30 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
         else:  # not redundant, or unbounded/odd: keep it (never drop what is not proven redundant)
             b_lp[i] = b[i]
     return np.flatnonzero(alive)
+
+
+def _rays_decide(A, b, Ae, be, center, rng_seed: int, ray_targets, first_only: bool) -> set[int]:
+    """Rows certified as facets by ray shooting from ``center``.
+
+    Rays along the row normals and isotropic directions first; rays shaped by the Dikin
+    ellipsoid (and toward the caller's targets) while rows remain undecided. Sets with few
+    rows per dimension (boxes, simplices; ``first_only``) are usually decided by the first.
+    """
+    m, n = A.shape
+    if len(be):
+        # Shoot inside the affine hull only.
+        N = np.linalg.svd(Ae)[2][np.linalg.matrix_rank(Ae):].T
+        proj = N @ N.T
+    else:
+        proj = np.eye(n)
+    dirs = [A @ proj, _gaussian(2 * n + 8, n, rng_seed) @ proj]
+    certain: set[int] = set()
+    if first_only:
+        certain = _ray_shoot(A, b, center, np.vstack(dirs))
+        dirs = []
+    if len(certain) < m:
+        dirs.append(_dikin_directions(A, b, center, proj, int(min(256, max(64, 2 * m))), rng_seed))
+        if ray_targets is not None and len(ray_targets):
+            dirs.append((np.asarray(ray_targets, float) - center) @ proj)
+        certain |= _ray_shoot(A, b, center, np.vstack(dirs))
+    return certain

@@ -66,8 +66,12 @@ class Tolerance:
         :meth:`bound`. ``A1``, ``A2`` are rows (or one row, broadcast); ``scale`` is one
         number or one per row.
         """
-        drift = np.linalg.norm(np.atleast_2d(A1) - A2, axis=-1)
-        return drift * np.maximum(1.0, np.abs(scale)) <= self.bound(np.asarray(scale, float))
+        D = np.atleast_2d(np.subtract(A1, A2))
+        drift2 = np.einsum("ij,ij->i", D, D)
+        if np.ndim(scale) == 0:  # one scale: one threshold (the common case, kept cheap)
+            limit = self.bound(float(scale)) / max(1.0, abs(float(scale)))
+            return drift2 <= limit * limit
+        return np.sqrt(drift2) * np.maximum(1.0, np.abs(scale)) <= self.bound(np.asarray(scale, float))
 
     def same_hyperplane_mask(self, A1, b1, A2, b2) -> np.ndarray:
         """Whether ``a1 x = b1`` and ``a2 x = b2`` (unit normals) are the same hyperplane,

@@ -1,0 +1,132 @@
+"""Redundancy removal through the dual hull: every decision it takes is one an LP takes.
+
+The dual-hull pass (:func:`polyset.redundancy._dual_hull_decisions`) decides the rows of a
+bounded set at once from Qhull's hull of the polar; it is only a fast path, so its verdicts
+are checked here against independent LPs, and the minimal form it gives against the LP-only
+path, on random sets crowded with redundant, weakly redundant (through a vertex) and nearly
+redundant rows.
+"""
+
+from contextlib import contextmanager
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+from strategies import seeds
+
+from polyset import Polytope, lp, redundancy
+from polyset.tolerance import DEFAULT, normalize_rows
+
+
+def crowded(n, seed):
+    """A bounded set with many redundant rows: random tangent-or-beyond rows, rows through
+    its vertices (weakly redundant), rows just inside or just outside tolerance."""
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(4 * n + 1, 12 * n))
+    N = rng.normal(size=(m, n))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    b = rng.uniform(0.5, 1.5, size=m)
+    A = np.vstack([N, np.eye(n), -np.eye(n)])
+    b = np.r_[b, 2 * np.ones(2 * n)]
+    V = Polytope(A, b).vertices
+    extra_A, extra_b = [], []
+    for v in V[rng.choice(len(V), size=min(len(V), 3 * n), replace=False)]:
+        d = v - V.mean(axis=0) + 0.3 * rng.normal(size=n)
+        d /= np.linalg.norm(d)
+        # Through a vertex, or 1e-10 beyond (redundant to tolerance), or 1e-6 inside (a cut).
+        extra_A.append(d)
+        extra_b.append(np.max(V @ d) + rng.choice([0.0, 1e-10, -1e-6]))
+    return np.vstack([A, extra_A]), np.r_[b, extra_b]
+
+
+@contextmanager
+def hull_up_to_dimension(dim):
+    """Set the largest dimension the dual-hull pass is tried in (0: never)."""
+    saved = redundancy._HULL_MAX_DIM
+    redundancy._HULL_MAX_DIM = dim
+    try:
+        yield
+    finally:
+        redundancy._HULL_MAX_DIM = saved
+
+
+def lp_value_over_others(A, b, i, alive):
+    others = np.flatnonzero(alive)
+    others = others[others != i]
+    res = lp.maximize(A[i], np.vstack([A[others], A[i]]), np.r_[b[others], b[i] + 1.0])
+    assert res.status == lp.OPTIMAL
+    return res.value
+
+
+@given(st.integers(2, 5), seeds())
+def test_every_dual_hull_decision_is_the_lps_decision(n, seed):
+    A, b = crowded(n, seed)
+    A, b, _ = normalize_rows(A, b)
+    A, b, opposite = redundancy._dedupe_parallel(A, b, DEFAULT)
+    center, radius = lp.chebyshev_ball(A, b)
+    decided = redundancy._dual_hull_decisions(A, b, center, DEFAULT)
+    assert decided is not None
+    keep, drop = decided
+    assert not set(keep) & set(drop)
+    alive = np.ones(len(b), bool)
+    alive[drop] = False
+    for i in drop:  # redundant given the rows that stay: re-proven by an LP
+        assert lp_value_over_others(A, b, i, alive) <= b[i] + DEFAULT.bound(b[i])
+    for i in keep:  # a facet: without it the set grows beyond tolerance
+        assert lp_value_over_others(A, b, i, alive) > b[i] + DEFAULT.bound(b[i])
+
+
+@given(st.integers(2, 5), seeds())
+def test_minimal_form_through_the_dual_hull_equals_the_lp_only_form(n, seed):
+    A, b = crowded(n, seed)
+    fast = redundancy.minimal_hrep(A, b)
+    with hull_up_to_dimension(0):
+        slow = redundancy.minimal_hrep(A, b)
+    assert fast[0].shape == slow[0].shape
+    assert np.allclose(fast[0], slow[0], atol=1e-9) and np.allclose(fast[1], slow[1], atol=1e-9)
+
+
+def test_rows_through_a_corner_are_dropped_and_a_corner_cut_is_kept():
+    """The square [-1, 1]^2 with rows through its corners (weakly redundant: they touch the
+    set in one point), rows 1e-10 beyond them (redundant to tolerance) and one row cutting
+    a corner by 1e-6 (a facet, 1e-6 long)."""
+    corners = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float)
+    A = [np.eye(2), -np.eye(2)]
+    b = [np.ones(2), np.ones(2)]
+    for v in corners:
+        for angle in (0.2, 0.7, 1.1):
+            d = np.array([np.cos(angle) * np.sign(v[0]), np.sin(angle) * np.sign(v[1])])
+            A.append(d[None, :])
+            b.append([d @ v])
+            A.append(d[None, :])
+            b.append([d @ v + 1e-10])
+    cut = np.array([1.0, 1.0]) / np.sqrt(2)
+    A.append(cut[None, :])
+    b.append([cut @ corners[0] - 1e-6])
+    A, b = np.vstack(A), np.concatenate(b)
+    An, bn, _ = normalize_rows(A, b)
+    Ad, bd, _ = redundancy._dedupe_parallel(An, bn, DEFAULT)
+    center, _ = lp.chebyshev_ball(Ad, bd)
+    keep, drop = redundancy._dual_hull_decisions(Ad, bd, center, DEFAULT)
+    assert len(keep) + len(drop) <= len(bd)
+    P = Polytope(A, b)
+    assert P.n_constraints == 5
+    assert np.min(np.linalg.norm(P.A - cut, axis=1)) < 1e-12
+    assert Polytope(A, b) == Polytope(np.vstack([np.eye(2), -np.eye(2), cut]),
+                                      np.r_[np.ones(4), cut @ corners[0] - 1e-6])
+
+
+def test_an_unbounded_set_is_left_to_the_lps():
+    A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [2.0, 1.0], [1.0, 3.0], [1.0, 2.0],
+                  [3.0, 1.0], [1.0, 5.0], [5.0, 1.0]])
+    A, b, _ = normalize_rows(A, np.ones(len(A)))
+    center = np.array([-1.0, -1.0])
+    assert redundancy._dual_hull_decisions(A, b, center, DEFAULT) is None
+    P = Polytope(A, b)
+    assert not P.is_bounded
+    alive = np.ones(len(b), bool)
+    for i in range(len(b)):  # the plain sequential LP loop, as the reference
+        if lp_value_over_others(A, b, i, alive) <= b[i] + DEFAULT.bound(b[i]):
+            alive[i] = False
+    assert P.n_constraints == alive.sum()
+    assert Polytope(A[alive], b[alive]) == P
