@@ -11,7 +11,7 @@ from common import median_time, table
 
 from controllers import Quadcopter
 from controllers.simulation import REGULATOR_TUNING
-from mpcverify import LinearSystem, lqr, lqr_terminal_set
+from mpcverify import LinearSystem, lqr, lqr_terminal_set, max_positive_invariant
 from polyset import Polytope
 
 
@@ -101,10 +101,13 @@ def main():
     for label, s, Q, R in cases():
         K, _ = lqr(s.A, s.B, Q, R)
         res = lqr_terminal_set(s, K)
-        ours = median_time(lambda: lqr_terminal_set(s, K), repeats=9)
+        whole = median_time(lambda: lqr_terminal_set(s, K), repeats=9)
         H, h = constraint_rows(s, K)
         Acl = s.A - s.B @ K
-        row = [label, res.set.n_constraints, res.iterations, f"{ours * 1e3:.2f}"]
+        # The peers' inputs exactly: (A_cl, H, h) in, the set out (ours also minimal).
+        ours = median_time(lambda: max_positive_invariant(Acl, Polytope(H, h)), repeats=9)
+        row = [label, res.set.n_constraints, res.iterations, res.details["lp_count"],
+               f"{whole * 1e3:.2f}", f"{ours * 1e3:.2f}"]
         try:
             t = median_time(lambda: peer_pypoman(Acl, H, h), repeats=3)
             Rp, rp = peer_pypoman(Acl, H, h)
@@ -139,7 +142,10 @@ def main():
             row += [f"fails ({type(err).__name__})", "-", "-"]
         rows.append(row)
     print("Maximal positive invariant set of the LQR closed loop, median ms")
-    table(rows, ["case", "facets", "iter", "polyset", "pypoman-LP loop", "ratio", "same",
+    print("polyset: lqr_terminal_set(system, K) builds X and U's pre-image itself; the ratios use")
+    print("max_positive_invariant(A_cl, Polytope(H, h)), the peers' inputs exactly.")
+    table(rows, ["case", "facets", "iter", "LPs", "lqr_terminal_set", "polyset",
+                 "pypoman-LP loop", "ratio", "same",
                  "pypoman-DD loop", "ratio", "same", "polytope loop", "ratio", "same",
                  "ampyc compute_mpi", "ratio", "same"])
 

@@ -31,16 +31,19 @@ def main():
     except ImportError:
         pypoman = None
     rows = []
-    for n, m in [(2, 10), (2, 50), (3, 20), (3, 100), (4, 50), (4, 200), (5, 50), (6, 40)]:
+    for n, m in [(2, 10), (2, 50), (3, 20), (3, 100), (4, 50), (4, 200), (5, 50), (6, 40),
+                 (2, 1000), (3, 1000), (4, 500)]:
         A, b = random_h(n, m, seed=n * 1000 + m)
         ours = median_time(lambda: Polytope(A, b)._minimal())
         P = Polytope(A, b)
         facets = P.n_constraints
         row = [f"{n}D/{len(b)} rows", facets, f"{ours * 1e3:.2f}"]
+        correct = []  # times of the peers whose set is ours
         if pc is not None:
             t = median_time(lambda: pc.reduce(pc.Polytope(A, b)), repeats=3)
             R = pc.reduce(pc.Polytope(A, b))
             same = Polytope(R.A, R.b) == P
+            correct += [t] if same else []
             row += [f"{t * 1e3:.2f}", f"{t / ours:.1f}x", "yes" if same else "NO"]
         else:
             row += ["-", "-", "-"]
@@ -53,13 +56,15 @@ def main():
             t = median_time(via_pypoman, repeats=3)
             Ah, bh = via_pypoman()
             same = Polytope(Ah, bh) == P
+            correct += [t] if same else []
             row += [f"{t * 1e3:.2f}", f"{t / ours:.1f}x", "yes" if same else "NO"]
         else:
             row += ["-", "-", "-"]
+        row += [f"{min(correct) / ours:.1f}x" if correct else "-"]
         rows.append(row)
     print("Minimal H-representation (redundancy removal), median ms")
     table(rows, ["case", "facets", "polyset", "polytope", "ratio", "same", "pypoman(H-V-H)",
-                 "ratio", "same"])
+                 "ratio", "same", "vs fastest correct peer"])
 
     print("\nConversions and operations (ours; peers where they have the operation), median ms")
     print("case, vertices, H->V, V->H, P+box, P-box, proj 2D | pypoman H->V, ratio | "

@@ -298,6 +298,9 @@ def _maximize_checked(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) 
     raise SolverError("LP not solved by DAQP nor HiGHS", status=getattr(res, "message", None))
 
 
+_CHEBYSHEV_OBJECTIVE: dict[int, np.ndarray] = {}  # max r, one per dimension (read-only use)
+
+
 def chebyshev_ball(A, b, Ae=None, be=None, tol: Tolerance | None = None):
     """Largest Euclidean ball ``{c + r u : ||u|| <= 1}`` inside ``{A x <= b, Ae x = be}``.
 
@@ -313,19 +316,32 @@ def chebyshev_ball(A, b, Ae=None, be=None, tol: Tolerance | None = None):
         raise InvalidInputError(f"A must be m x n with m = len(b); got {A.shape} and {b.shape}")
     if not (np.isfinite(A).all() and np.isfinite(b).all()):
         raise InvalidInputError("Chebyshev-ball data contains NaN or Inf")
+    return chebyshev_ball_trusted(A, b, Ae, be, tol)
+
+
+def chebyshev_ball_trusted(A, b, Ae=None, be=None, tol: Tolerance | None = None, *,
+                           unit_rows: bool = False):
+    """:func:`chebyshev_ball` for polyset's own, already validated arrays; ``unit_rows``
+    promises unit-norm rows of ``A`` (no norms to compute when there are no equalities)."""
+    tol = resolve(tol)
     n = A.shape[1]
-    norms = np.linalg.norm(A, axis=1)
+    m = len(b)
     Ae_ = None if Ae is None or len(Ae) == 0 else np.asarray(Ae, float)
     if Ae_ is not None:
         # Distance inside the affine hull: project each normal onto the hull's tangent space.
         N = np.linalg.svd(Ae_)[2][np.linalg.matrix_rank(Ae_):].T  # basis of null(Ae)
         norms = np.linalg.norm(A @ N @ N.T, axis=1)
+    else:
+        norms = 1.0 if unit_rows else _row_norms(A)
     cap = 1e9
-    Aub = np.zeros((len(b) + 1, n + 1))
-    Aub[:-1, :n], Aub[:-1, n], Aub[-1, n] = A, norms, 1.0
-    bub = np.append(b, cap)
-    objective = np.zeros(n + 1)
-    objective[n] = 1.0
+    Aub = np.zeros((m + 1, n + 1))
+    Aub[:m, :n], Aub[:m, n], Aub[m, n] = A, norms, 1.0
+    bub = np.empty(m + 1)
+    bub[:m], bub[m] = b, cap
+    objective = _CHEBYSHEV_OBJECTIVE.get(n)
+    if objective is None:
+        objective = _CHEBYSHEV_OBJECTIVE[n] = np.zeros(n + 1)
+        objective[n] = 1.0
     if Ae_ is None:
         res = _maximize_checked(objective, Aub, bub, *_empty(n + 1), tol)
     else:

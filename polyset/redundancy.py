@@ -14,10 +14,18 @@ Cheap decisions come first and LPs are spent only on rows nothing else decides:
 
 1. zero rows, exact duplicates and parallel rows (keep the tightest) are dropped by
    normal-vector comparison; opposite parallel pairs reveal emptiness or implicit equalities;
-2. a Chebyshev ball gives an interior point ``c``; *ray shooting* from ``c`` along the row
-   normals and random directions certifies the rows it first hits as non-redundant;
-3. every undecided row ``i`` gets one LP ``max a_i x`` over the other current rows (row ``i``
+2. a Chebyshev ball gives an interior point ``c``;
+3. a bounded set without equalities in 2-5 dimensions is decided at once from the convex hull
+   of its polar ``{a_i / (b_i - a_i c)}`` (Qhull): every drop comes with an LP-style
+   certificate (a feasible vertex and non-negative multipliers on the rows active there),
+   every keep with a re-checked witness point (:func:`_dual_hull_decisions`);
+4. otherwise *ray shooting* from ``c`` along the row normals and random directions certifies
+   the rows it first hits as non-redundant;
+5. every row still undecided gets one LP ``max a_i x`` over the other current rows (row ``i``
    relaxed by 1 to keep it bounded): it is redundant iff the maximum is ``<= b_i + tol``.
+
+Steps 3-5 take the same decision on every row (a drop needs the LP's value ``<= b_i + tol``,
+a keep a point that violates row ``i`` by more than that); they differ only in cost.
 """
 
 from __future__ import annotations
@@ -74,26 +82,26 @@ def _dedupe_parallel(A, b, tol: Tolerance):
     same = tol.same_normal_mask(Fs[1:], Fs[:-1], scale)
     if not same.any():
         return A, b, []
-    # The runs are few and short: plain Python on lists beats numpy calls on tiny arrays.
-    same_l, order_l, sign_l, b_l = same.tolist(), order.tolist(), sign.tolist(), b.tolist()
+    # Runs of equal flipped normals in the sorted order; the runs are few and short, so
+    # plain Python on lists beats numpy calls on tiny arrays.
+    starts = np.flatnonzero(np.r_[True, ~same]).tolist()
+    ends = starts[1:] + [m]
+    order_l, sign_l, b_l = order.tolist(), sign.tolist(), b.tolist()
     drop = np.zeros(m, bool)
     dropped: list[int] = []
     pairs = []
-    start = 0
-    for pos in range(1, m + 1):  # runs of equal flipped normals in the sorted order
-        if pos < m and same_l[pos - 1]:
+    for start, end in zip(starts, ends):
+        if end - start < 2:
             continue
-        if pos - start > 1:
-            tightest = []
-            for side in (1.0, -1.0):
-                rows = [i for i in order_l[start:pos] if sign_l[i] == side]
-                if rows:
-                    best = min(rows, key=lambda i: (b_l[i], i))
-                    dropped += [i for i in rows if i != best]
-                    tightest.append(best)
-            if len(tightest) == 2:
-                pairs.append(sorted(tightest))
-        start = pos
+        tightest = []
+        for side in (1.0, -1.0):
+            rows = [i for i in order_l[start:end] if sign_l[i] == side]
+            if rows:
+                best = min(rows, key=lambda i: (b_l[i], i))
+                dropped += [i for i in rows if i != best]
+                tightest.append(best)
+        if len(tightest) == 2:
+            pairs.append(sorted(tightest))
     drop[dropped] = True
     keep = np.flatnonzero(~drop)
     if pairs:
@@ -273,7 +281,7 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
         for (i, j), w in zip(pairs[width <= bound].tolist(), width[width <= bound].tolist()):
             widths[i] = widths[j] = max(w, 0.0)
 
-    center, radius = lp.chebyshev_ball(A, b, Ae, be, tol)
+    center, radius = lp.chebyshev_ball_trusted(A, b, Ae, be, tol, unit_rows=True)
     if radius < -tol.bound(np.max(np.abs(b), initial=1.0)) or not np.all(np.isfinite(center)):
         raise EmptySetError("the inequalities have no common point: the set is empty")
     if radius <= tol.bound(np.max(np.abs(b), initial=1.0)) or widths:
@@ -302,7 +310,7 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
         if exact or taken:
             keep = np.setdiff1d(np.arange(len(b)), exact + taken)
             A, b = A[keep], b[keep]
-        center, radius = lp.chebyshev_ball(A, b, Ae, be, tol)
+        center, radius = lp.chebyshev_ball_trusted(A, b, Ae, be, tol, unit_rows=True)
         if not np.all(np.isfinite(center)):
             raise EmptySetError("the constraints have no common point: the set is empty")
 
@@ -346,19 +354,19 @@ def _dual_hull_decisions(A, b, center, tol: Tolerance):
 
     m, n = A.shape
     s = b - A.dot(center)
-    if not np.all(s > 0):
+    if not (s > 0).all():
         return None
     try:
         hull = ConvexHull(A / s[:, None])
     except (QhullError, ValueError):
         return None
-    offset = -hull.equations[:, -1]
-    if not np.all(offset > 1e-12 * np.abs(hull.equations[:, :-1]).max(initial=1.0)):
+    normals, offset = hull.equations[:, :-1], -hull.equations[:, -1]
+    if not (offset > 1e-12 * max(1.0, abs(normals).max())).all():
         return None  # the origin is not inside the polar: P is unbounded (or nearly so)
-    V = center + hull.equations[:, :-1] / offset[:, None]  # candidate vertices of P, (K, n)
+    V = center + normals / offset[:, None]  # candidate vertices of P, (K, n)
     bound = tol.bound(b)
     slackV = b[:, None] - A.dot(V.T)  # (m, K)
-    good = np.all(slackV >= -bound[:, None], axis=0)  # the vertices that are feasible
+    good = (slackV >= -bound[:, None]).all(axis=0)  # the vertices that are feasible
     simplices = hull.simplices
     on_hull = np.zeros(m, bool)
     on_hull[hull.vertices] = True
@@ -369,45 +377,48 @@ def _dual_hull_decisions(A, b, center, tol: Tolerance):
         goodV = np.flatnonzero(good)
         k = goodV[np.argmax(A[inside].dot(V[goodV].T), axis=1)]  # the LP optimum over them
         F = simplices[k]  # (r, n) rows active at that vertex
-        AF = A[F]  # (r, n, n)
+        AF, Ai, bF = A[F], A[inside], b[F]  # (r, n, n), (r, n), (r, n)
         try:
-            lam = np.linalg.solve(np.transpose(AF, (0, 2, 1)), A[inside][:, :, None])[:, :, 0]
+            lam = np.linalg.solve(AF.transpose(0, 2, 1), Ai[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
             lam = None
         if lam is not None:
-            resid = np.einsum("rji,rj->ri", AF, lam) - A[inside]
-            value = np.einsum("ri,ri->r", A[inside], V[k])
-            dual = np.einsum("rj,rj->r", lam, b[F])
-            terms = np.einsum("rj,rj->r", np.abs(lam), np.abs(b[F]))
-            ok = (np.all(lam >= -tol.absolute, axis=1)
-                  & (np.einsum("ri,ri->r", resid, resid) <= tol.absolute ** 2)
-                  & (np.abs(dual - value) <= tol.bound(np.maximum(np.abs(value), terms)))
+            resid = (AF * lam[:, :, None]).sum(axis=1) - Ai
+            value = (Ai * V[k]).sum(axis=1)
+            dual = (lam * bF).sum(axis=1)
+            terms = abs(lam * bF).sum(axis=1)
+            ok = ((lam >= -tol.absolute).all(axis=1)
+                  & ((resid * resid).sum(axis=1) <= tol.absolute ** 2)
+                  & (abs(dual - value) <= tol.bound(np.maximum(abs(value), terms)))
                   & (value <= b[inside] + bound[inside]))
             drop[inside[ok]] = True
 
     keep = np.zeros(m, bool)
     rows = np.flatnonzero(on_hull)
     if len(rows):
-        incidence = np.zeros((m, len(V)))
-        np.put_along_axis(incidence.T, simplices, 1.0, axis=1)
+        incidence = np.zeros((m, len(V)))  # row i is active at vertex k
+        incidence[simplices.ravel(), np.repeat(np.arange(len(V)), n)] = 1.0
         incidence[:, ~good] = 0.0
         count = incidence[rows].sum(axis=1)
         rows, count = rows[count > 0], count[count > 0]
         if len(rows):
+            # The witness must satisfy every row that is not dropped (the rows that stay).
+            stay = np.flatnonzero(~drop)
+            As, bs = A[stay], b[stay]
+            own_col = np.searchsorted(stay, rows)  # where row i sits among them
+            cols = np.arange(len(rows))
             p = incidence[rows].dot(V) / count[:, None]  # a point on facet i, (r, n)
-            G = A.dot(A[rows].T)  # (m, r): how fast each row's slack falls along a_i
-            S = b[:, None] - A.dot(p.T)
+            G = As.dot(A[rows].T)  # (s, r): how fast each row's slack falls along a_i
+            S = bs[:, None] - As.dot(p.T)
             room = np.full(G.shape, np.inf)
             np.divide(S, G, out=room, where=G > 1e-12)
-            room[rows, np.arange(len(rows))] = np.inf
-            room[drop] = np.inf
+            room[own_col, cols] = np.inf
             step = 0.5 * room.min(axis=0)
             x = p + np.minimum(step, 1.0)[:, None] * A[rows]  # (r, n)
-            r = A.dot(x.T) - b[:, None]  # (m, r)
-            own = r[rows, np.arange(len(rows))]
-            r[rows, np.arange(len(rows))] = -np.inf
-            r[drop] = -np.inf
-            ok = (own > 2 * bound[rows]) & np.all(r <= 0.0, axis=0)
+            r = As.dot(x.T) - bs[:, None]  # (s, r)
+            own = r[own_col, cols]
+            r[own_col, cols] = -np.inf
+            ok = (own > 2 * bound[rows]) & (r <= 0.0).all(axis=0)
             keep[rows[ok]] = True
     return np.flatnonzero(keep), np.flatnonzero(drop)
 
