@@ -14,7 +14,9 @@ The facets of ``conv(V)`` come from an independent code (Qhull, coplanar facets 
 Work happens in coordinates of the affine hull, so lower-dimensional sets are handled by the
 same full-dimensional machinery (dimension 0 and 1 directly).
 
-* V -> H: Qhull's facets (validated), else cddlib's (validated).
+* V -> H: Qhull's facets (a closed surface, every point inside, every facet carried by
+  points: the complete check would compare Qhull with itself), else cddlib's (validated
+  completely).
 * H -> V: cddlib with both row orders, else Qhull's halfspace intersection (bounded sets),
   else the exact rational engine (:mod:`polyset.exact`) for small cases; each candidate
   validated. Unbounded sets (rays, lines) come from cddlib and
@@ -92,6 +94,8 @@ def _hull_facets(V: np.ndarray, tol: Tolerance):
     if k == 1:
         return np.array([[1.0], [-1.0]]), np.array([V.max(), -V.min()])
     hull = ConvexHull(V)
+    if not (hull.neighbors >= 0).all():  # every ridge shared by two facets: a closed surface
+        raise QhullError("Qhull returned a hull surface that is not closed")
     A, b = hull.equations[:, :-1], -hull.equations[:, -1]
     A, b, _ = normalize_rows(A, b, tol)
     return _merge_parallel(A, b, tol)
@@ -102,7 +106,8 @@ def _affine_hull(V: np.ndarray, tol: Tolerance):
     x0 = V.mean(axis=0)
     D = V - x0
     scale = max(1.0, float(np.max(np.abs(V))))
-    _, s, Vt = np.linalg.svd(D, full_matrices=True)
+    # The full V' (n x n) is needed for the equalities; U is only needed as wide as D is.
+    _, s, Vt = np.linalg.svd(D, full_matrices=len(V) < V.shape[1])
     rank = int(np.sum(s > tol.absolute * scale * _DEGENERATE))
     N = Vt[:rank].T
     E = Vt[rank:]
@@ -282,7 +287,11 @@ def v_to_h(V, tol: Tolerance | None = None):
         except QhullError as exc:
             errors.append(f"qhull: {str(exc).splitlines()[0]}")
             continue
-        if _complete_check(Az, bz, Vf, tol):
+        # Qhull is the reference of the complete check, so its own facets would only be
+        # checked against themselves: they get the checks that are not circular, every
+        # point inside every facet and every facet carried by k points, on top of the
+        # closed surface _hull_facets demands (no facet missing).
+        if _supported(Az, bz, Vf, Vf[:0], k, tol):
             return _lift_rows(Az, bz, x0, frame, E, e, tol)
         errors.append("qhull: facets failed validation")
     N = frames[0]
@@ -294,6 +303,10 @@ def v_to_h(V, tol: Tolerance | None = None):
         Az, bz, zero = normalize_rows(-H[:, 1:], H[:, 0], tol)
         Az, bz = Az[~zero], bz[~zero]
         if _complete_check(Az, bz, Vz, tol):
+            # cddlib's rows describe the set but may repeat a facet or imply one another.
+            from .redundancy import minimal_hrep
+
+            Az, bz = minimal_hrep(Az, bz, tol=tol)[:2]
             return _lift_rows(Az, bz, x0, N, E, e, tol)
         errors.append("cdd: inequalities failed the complete check")
     except (RuntimeError, ValueError) as exc:

@@ -17,7 +17,7 @@ from scipy.spatial import ConvexHull, QhullError
 from . import lp
 from .errors import EmptySetError, InvalidInputError, UnboundedSetError
 from .hv import h_to_v, v_to_h
-from .redundancy import minimal_hrep
+from .redundancy import _canonical_order, minimal_hrep
 from .tolerance import Tolerance, normalize_rows, resolve
 
 
@@ -192,12 +192,16 @@ class Polytope:
     def _raw_h(self):
         """Normalized, not necessarily minimal, inequalities and equalities."""
         if self._A is None:
+            # v_to_h's rows are the facets of conv(V): minimal already, put in canonical order.
             A, b, Ae, be = v_to_h(self._V, self._tol)
+            A, b = _canonical_order(A, b)
             self._A, self._b, self._Ae, self._be = _frozen(A), _frozen(b), _frozen(Ae), _frozen(be)
             self._min = (self._A, self._b, self._Ae, self._be)
         return self._A, self._b, self._Ae, self._be
 
     def _minimal(self):
+        if self._min is None and self._A is None:
+            self._raw_h()  # from vertices: the facets of conv(V), minimal already (sets _min)
         if self._min is None:
             A, b, Ae, be = self._raw_h()
             try:
