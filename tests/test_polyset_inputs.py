@@ -313,3 +313,35 @@ def test_a_segment_in_3d_keeps_both_of_its_equalities(dedupe):
     S = Polytope(A2, b2, Ae, be)
     assert S.is_bounded and not S.contains(np.array([0.0, 0.1, 0.0]))
     assert S == Polytope.from_vertices([[0.0, 0, 1], [0, 0, -1]])
+
+
+def test_v_to_h_through_cdd_is_minimal_when_qhull_gives_up(monkeypatch):
+    """When Qhull fails in every frame, cddlib's inequalities are used, validated completely
+    (against Qhull's facets, which the complete check computes) and reduced (a no-op on
+    cddlib's output in 3000 random cases tried, kept as insurance), so the answer is the
+    minimal form the Qhull path gives. Points on faces, edges and inside, and a repeated
+    point, are in the input."""
+    from scipy.spatial import QhullError
+
+    from polyset import hv
+
+    rng = np.random.default_rng(5)
+    cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    V = np.vstack([cube, [[1, 0, 0], [0, 1, 0.5], [0.2, 0.1, -0.3], [1, 1, 0]], cube[:1],
+                   rng.uniform(-0.9, 0.9, size=(20, 3))])
+    reference = Polytope.from_vertices(V)
+    assert reference.n_constraints == 6
+    real = hv._hull_facets
+    calls = {"n": 0}
+
+    def failing_in_the_frames(points, tol):
+        calls["n"] += 1
+        if calls["n"] <= 2:  # the unrotated and the rotated attempt of v_to_h
+            raise QhullError("forced")
+        return real(points, tol)
+
+    monkeypatch.setattr(hv, "_hull_facets", failing_in_the_frames)
+    A, b, Ae, be = hv.v_to_h(V)
+    assert calls["n"] >= 3  # the cdd path ran and was checked against Qhull's facets
+    assert len(b) == 6 and len(be) == 0
+    assert Polytope(A, b) == reference
