@@ -84,15 +84,14 @@ def _dedupe_parallel(A, b, tol: Tolerance):
         return A, b, []
     # Runs of equal flipped normals in the sorted order; the runs are few and short, so
     # plain Python on lists beats numpy calls on tiny arrays.
-    starts = np.flatnonzero(np.r_[True, ~same]).tolist()
-    ends = starts[1:] + [m]
+    starts = np.flatnonzero(np.r_[True, ~same])
+    ends = np.r_[starts[1:], m]
+    long = ends - starts > 1
     order_l, sign_l, b_l = order.tolist(), sign.tolist(), b.tolist()
     drop = np.zeros(m, bool)
     dropped: list[int] = []
     pairs = []
-    for start, end in zip(starts, ends):
-        if end - start < 2:
-            continue
+    for start, end in zip(starts[long].tolist(), ends[long].tolist()):
         tightest = []
         for side in (1.0, -1.0):
             rows = [i for i in order_l[start:end] if sign_l[i] == side]
@@ -451,9 +450,9 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
         certain |= set(keep.tolist())
         alive[drop] = False
         b_lp[drop] = _NO_BOUND
-    for i in range(m):
-        if i in certain or not alive[i]:
-            continue
+    undecided = alive.copy()
+    undecided[list(certain)] = False
+    for i in np.flatnonzero(undecided).tolist():
         b_lp[i] = b[i] + 1.0  # row i relaxed by 1: the LP stays bounded, the verdict is below it
         res = lp.maximize_trusted(A[i], A_lp, b_lp, Ae, be, tol, unit_rows=True)
         if res.status == lp.OPTIMAL and res.value <= b[i] + tol.bound(b[i]):
