@@ -192,11 +192,13 @@ def _qr_pivot(M):
     return Q, R, perm
 
 
-def _ray_shoot(A, b, center, directions) -> set[int]:
-    """Rows first hit by the rays ``center + t d`` (``t > 0``; a unique first hit only).
+def _ray_shoot(A, b, center, directions, tol: Tolerance) -> set[int]:
+    """Rows first hit by the rays ``center + t d`` (``t > 0``), each with room to spare.
 
-    A row hit first by a ray from an interior point is a facet: the point just past the hit
-    satisfies every other row and violates that one.
+    A row hit first by a ray from an interior point, at ``t1``, is not redundant: the point
+    where the ray meets the next row, at ``t2``, satisfies every other row and violates the
+    first by ``(t2 - t1) a_i d``. It is certified only when that exceeds twice the row's
+    tolerance (the LP's rule: a row redundant to tolerance is dropped); unit rows assumed.
     """
     slack = b - A @ center
     AD = directions @ A.T  # (k, m)
@@ -210,7 +212,9 @@ def _ray_shoot(A, b, center, directions) -> set[int]:
     t1 = T[rows, first]
     T[rows, first] = np.inf
     t2 = T.min(axis=1) if T.shape[1] > 1 else np.full(k, np.inf)
-    ok = np.isfinite(t1) & (t2 > t1 * (1 + 1e-9) + 1e-12)
+    with np.errstate(invalid="ignore"):  # inf - inf where a ray hits nothing (not accepted)
+        violation = (t2 - t1) * AD[rows, first]
+    ok = np.isfinite(t1) & (violation > 2 * tol.bound(b[first]))
     return set(np.unique(first[ok]).tolist())
 
 
@@ -442,7 +446,8 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
     if hull_applies and m > 4 * n:
         decided = _dual_hull_decisions(A, b, center, tol)
     if decided is None:
-        certain = _rays_decide(A, b, Ae, be, center, rng_seed, ray_targets, first_only=m <= 4 * n)
+        certain = _rays_decide(A, b, Ae, be, center, tol, rng_seed, ray_targets,
+                               first_only=m <= 4 * n)
         if hull_applies and m - len(certain) >= _HULL_MIN_UNDECIDED:
             decided = _dual_hull_decisions(A, b, center, tol)
     if decided is not None:
@@ -463,7 +468,8 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
     return np.flatnonzero(alive)
 
 
-def _rays_decide(A, b, Ae, be, center, rng_seed: int, ray_targets, first_only: bool) -> set[int]:
+def _rays_decide(A, b, Ae, be, center, tol: Tolerance, rng_seed: int, ray_targets,
+                 first_only: bool) -> set[int]:
     """Rows certified as facets by ray shooting from ``center``.
 
     Rays along the row normals and isotropic directions first; rays shaped by the Dikin
@@ -480,11 +486,11 @@ def _rays_decide(A, b, Ae, be, center, rng_seed: int, ray_targets, first_only: b
     dirs = [A @ proj, _gaussian(2 * n + 8, n, rng_seed) @ proj]
     certain: set[int] = set()
     if first_only:
-        certain = _ray_shoot(A, b, center, np.vstack(dirs))
+        certain = _ray_shoot(A, b, center, np.vstack(dirs), tol)
         dirs = []
     if len(certain) < m:
         dirs.append(_dikin_directions(A, b, center, proj, int(min(256, max(64, 2 * m))), rng_seed))
         if ray_targets is not None and len(ray_targets):
             dirs.append((np.asarray(ray_targets, float) - center) @ proj)
-        certain |= _ray_shoot(A, b, center, np.vstack(dirs))
+        certain |= _ray_shoot(A, b, center, np.vstack(dirs), tol)
     return certain

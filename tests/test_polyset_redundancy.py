@@ -10,6 +10,7 @@ redundant rows.
 from contextlib import contextmanager
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from strategies import seeds
@@ -130,3 +131,18 @@ def test_an_unbounded_set_is_left_to_the_lps():
             alive[i] = False
     assert P.n_constraints == alive.sum()
     assert Polytope(A[alive], b[alive]) == P
+
+
+@pytest.mark.parametrize("cut, facets", [(5e-9, 4), (1e-6, 5)])
+def test_a_ray_certifies_a_facet_only_beyond_tolerance(cut, facets):
+    """The square [-1, 1]^2 with its corner (1, 1) cut by ``cut``: a cut of 5e-9 is within
+    the tolerance (1.1e-8), so the row is redundant by the LP's rule and must go, although
+    the ray along its normal hits it first (an earlier rule certified every first hit with a
+    relative margin of 1e-9 and kept it); a cut of 1e-6 is a facet."""
+    a = np.array([1.0, 1.0]) / np.sqrt(2)
+    A = np.vstack([np.eye(2), -np.eye(2), a])
+    b = np.r_[np.ones(4), np.sqrt(2) - cut]
+    P = Polytope(A, b)
+    assert P.n_constraints == facets
+    kept = np.min(np.linalg.norm(P.A - a, axis=1)) < 1e-12
+    assert kept == (facets == 5)
