@@ -15,12 +15,14 @@ Cheap decisions come first and LPs are spent only on rows nothing else decides:
 1. zero rows, exact duplicates and parallel rows (keep the tightest) are dropped by
    normal-vector comparison; opposite parallel pairs reveal emptiness or implicit equalities;
 2. a Chebyshev ball gives an interior point ``c``;
-3. a bounded set without equalities in 2-5 dimensions is decided at once from the convex hull
+3. a bounded set without equalities in 2-5 dimensions, with more than 4 rows per dimension,
+   is decided at once from the convex hull
    of its polar ``{a_i / (b_i - a_i c)}`` (Qhull): every drop comes with an LP-style
    certificate (a feasible vertex and non-negative multipliers on the rows active there),
    every keep with a re-checked witness point (:func:`_dual_hull_decisions`);
 4. otherwise *ray shooting* from ``c`` along the row normals and random directions certifies
-   the rows it first hits as non-redundant;
+   the rows it first hits as non-redundant, when the point where the ray meets the next row
+   violates the first beyond tolerance;
 5. every row still undecided gets one LP ``max a_i x`` over the other current rows (row ``i``
    relaxed by 1 to keep it bounded): it is redundant iff the maximum is ``<= b_i + tol``.
 
@@ -325,10 +327,10 @@ def minimal_hrep(A, b, Ae=None, be=None, tol: Tolerance | None = None, rng_seed:
     return A, b, Ae, be
 
 
-# The dual-hull pass pays for itself once this many rows are left to LPs (one LP costs about
-# 40 us here, Qhull's dual hull about 100 us in 2-4 D); it is tried up to this dimension
-# (in 6-D the vertex count, which the hull enumerates, already makes it slower than LPs).
-_HULL_MIN_UNDECIDED = 4
+# The dual-hull pass is tried for sets with more than 4 rows per dimension (with fewer, rays
+# and a few LPs at about 40 us each are cheaper than the whole pass, 0.4-0.8 ms for 10-20
+# rows in 2-5 D; measured: 40-60 % slower in 4-5 D), up to this dimension (in 6-D the vertex
+# count, which the hull enumerates, already makes it slower than LPs).
 _HULL_MAX_DIM = 5
 
 
@@ -430,9 +432,9 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
                       ray_targets=None) -> np.ndarray:
     """Indices of the rows of a full-dimensional (in its affine hull) set that are facets.
 
-    Bounded sets in low dimension go through the dual hull first (every row at once, each
-    decision certified); otherwise, and for whatever the hull leaves, rays decide facets
-    cheaply and an LP per row decides the rest.
+    Sets in 2-5 D without equalities and with more than 4 rows per dimension go through the
+    dual hull first (every row at once, each decision certified; unbounded sets are left
+    alone); otherwise rays decide facets cheaply. An LP per row decides whatever is left.
     """
     m, n = A.shape
     alive = np.ones(m, bool)
@@ -441,18 +443,15 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
     # redundant must not help certify another (two rows may each imply the other).
     A_lp = np.ascontiguousarray(A)
     b_lp = np.array(b, dtype=float)
-    hull_applies = not len(be) and 2 <= n <= _HULL_MAX_DIM
     decided = None
-    if hull_applies and m > 4 * n:
+    if not len(be) and 2 <= n <= _HULL_MAX_DIM and m > 4 * n:
         decided = _dual_hull_decisions(A, b, center, tol)
     if decided is None:
         certain = _rays_decide(A, b, Ae, be, center, tol, rng_seed, ray_targets,
                                first_only=m <= 4 * n)
-        if hull_applies and m - len(certain) >= _HULL_MIN_UNDECIDED:
-            decided = _dual_hull_decisions(A, b, center, tol)
-    if decided is not None:
+    else:
         keep, drop = decided
-        certain |= set(keep.tolist())
+        certain = set(keep.tolist())
         alive[drop] = False
         b_lp[drop] = _NO_BOUND
     undecided = alive.copy()
