@@ -12,7 +12,9 @@ Two solvers stand behind it:
   accepted with a certificate: the primal point is re-verified against every constraint, the
   dual multipliers are checked for sign and stationarity (``A' y + Ae' z = c``, ``y >= 0``) and
   the duality gap ``b' y + be' z - c' x`` must vanish to tolerance.
-* HiGHS (through scipy) answers everything DAQP cannot certify. Its "infeasible" and
+* HiGHS (through scipy) answers everything DAQP cannot certify. Its optimum gets the same
+  certificate (the point re-verified, its multipliers checked for sign, stationarity and
+  gap; a presolve-free re-solve is tried if they fail). Its "infeasible" and
   "unbounded" statuses are not trusted as they stand (scipy 1.17 reports some unbounded LPs
   as infeasible with presolve on): infeasibility is confirmed by a presolve-free feasibility
   LP, unboundedness by a verified recession direction ``d`` with ``A d <= 0``, ``Ae d = 0``,
@@ -41,13 +43,15 @@ class LPResult(NamedTuple):
 
     ``status`` is ``"optimal"``, ``"infeasible"`` or ``"unbounded"``; ``value`` is the optimal
     value (``-inf`` if infeasible, ``+inf`` if unbounded); ``x`` a verified optimal point
-    (or ``None``); ``solver`` names the solver whose answer was certified.
+    (or ``None``); ``solver`` names the solver whose answer was certified; ``y`` the certified
+    multipliers ``y >= 0`` of the inequalities ``A x <= b`` of an optimal answer.
     """
 
     status: str
     value: float
     x: np.ndarray | None
     solver: str
+    y: np.ndarray | None = None  # None only for infeasible or unbounded answers
 
 
 class _Stats:
@@ -178,7 +182,7 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPRes
         terms = float(np.abs(upper[finite]) @ np.abs(lam[finite]))
         if not gap <= tol.bound(max(abs(primal), terms)):
             return None
-    return LPResult(OPTIMAL, primal, x, "daqp")
+    return LPResult(OPTIMAL, primal, x, "daqp", lam[:m])
 
 
 def _highs(c, A, b, Ae, be, tol: Tolerance, presolve: bool):
@@ -199,6 +203,28 @@ def _highs(c, A, b, Ae, be, tol: Tolerance, presolve: bool):
                 "dual_feasibility_tolerance": max(tol.lp, 1e-10),
             },
         )
+
+
+def _highs_certified(res, c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
+    """HiGHS's optimum with the certificate DAQP's answers get (primal point re-verified;
+    multipliers: sign, stationarity, gap), or ``None``."""
+    if res.status != 0:
+        return None
+    x = np.asarray(res.x)
+    if not _feasible(A, b, Ae, be, x, tol):
+        return None
+    y = -np.asarray(res.ineqlin.marginals) if len(b) else np.zeros(0)
+    z = -np.asarray(res.eqlin.marginals) if len(be) else np.zeros(0)
+    cc = float(c.dot(c))
+    dual_tol = tol.absolute * (1.0 if cc <= 1.0 else cc ** 0.5)
+    resid = -c + (A.T.dot(y) if len(b) else 0.0) + (Ae.T.dot(z) if len(be) else 0.0)
+    primal = float(c.dot(x))
+    gap = abs(float(b.dot(y) + be.dot(z)) - primal)
+    terms = float(np.abs(b).dot(np.abs(y)) + np.abs(be).dot(np.abs(z)))
+    if not (y.min(initial=0.0) >= -dual_tol and float(resid.dot(resid)) <= dual_tol ** 2
+            and gap <= tol.bound(max(abs(primal), terms))):
+        return None
+    return LPResult(OPTIMAL, primal, x, "highs", np.maximum(y, 0.0))
 
 
 def _feasible_point(A, b, Ae, be, tol: Tolerance) -> np.ndarray | None:
@@ -280,10 +306,9 @@ def _maximize_checked(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) 
         return fast
 
     res = _highs(c, A, b, Ae, be, tol, presolve=True)
-    if res.status == 0:
-        x = np.asarray(res.x)
-        if _feasible(A, b, Ae, be, x, tol):
-            return LPResult(OPTIMAL, float(c @ x), x, "highs")
+    certified = _highs_certified(res, c, A, b, Ae, be, tol)
+    if certified is not None:
+        return certified
     # Anything else is confirmed independently: feasibility first, then boundedness.
     x0 = _feasible_point(A, b, Ae, be, tol)
     if x0 is None:
@@ -291,10 +316,9 @@ def _maximize_checked(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) 
     if _recession_direction(c, A, Ae, tol) is not None:
         return LPResult(UNBOUNDED, np.inf, None, "highs")
     res = _highs(c, A, b, Ae, be, tol, presolve=False)
-    if res.status == 0:
-        x = np.asarray(res.x)
-        if _feasible(A, b, Ae, be, x, tol):
-            return LPResult(OPTIMAL, float(c @ x), x, "highs")
+    certified = _highs_certified(res, c, A, b, Ae, be, tol)
+    if certified is not None:
+        return certified
     raise SolverError("LP not solved by DAQP nor HiGHS", status=getattr(res, "message", None))
 
 

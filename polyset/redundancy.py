@@ -353,7 +353,8 @@ def _dual_hull_decisions(A, b, center, tol: Tolerance):
       tolerance and satisfies every other row not dropped: the centroid of the hull vertices
       on facet ``i``, pushed out along ``a_i`` by half the room the other rows leave.
 
-    Rows neither certificate settles are left to the LPs.
+    A drop stands only if every row of its certificate is a keep. Rows neither certificate
+    settles are left to the LPs.
     """
     from scipy.spatial import ConvexHull, QhullError
 
@@ -378,6 +379,7 @@ def _dual_hull_decisions(A, b, center, tol: Tolerance):
     drop = np.zeros(m, bool)
 
     inside = np.flatnonzero(~on_hull)
+    facet_rows = np.zeros((0, n), int)  # the rows each drop's certificate rests on
     if len(inside) and good.any():
         goodV = np.flatnonzero(good)
         k = goodV[np.argmax(A[inside].dot(V[goodV].T), axis=1)]  # the LP optimum over them
@@ -397,7 +399,28 @@ def _dual_hull_decisions(A, b, center, tol: Tolerance):
                   & (abs(dual - value) <= tol.bound(np.maximum(abs(value), terms)))
                   & (value <= b[inside] + bound[inside]))
             drop[inside[ok]] = True
+            facet_rows = F[ok]
 
+    keep = _witnessed_rows(A, b, V, good, simplices, on_hull, drop, bound)
+    # A drop may rest only on rows certified to stay (a row that may go later would leave
+    # the dropped one implied only up to its multiplier times the tolerance); undoing a drop
+    # puts its row back among those a witness must satisfy, so repeat until nothing changes.
+    dropped = np.flatnonzero(drop)
+    while len(dropped):
+        rests = keep[facet_rows].all(axis=1)
+        if rests.all():
+            break
+        drop[dropped[~rests]] = False
+        dropped, facet_rows = dropped[rests], facet_rows[rests]
+        keep &= _witnessed_rows(A, b, V, good, simplices, on_hull, drop, bound)
+    return np.flatnonzero(keep), dropped
+
+
+def _witnessed_rows(A, b, V, good, simplices, on_hull, drop, bound) -> np.ndarray:
+    """Mask of the hull-vertex rows with a witness: a point that violates the row by more
+    than twice its tolerance and satisfies every row not in ``drop`` (the centroid of the
+    feasible vertices on the facet, pushed out along ``a_i`` by half the room left)."""
+    m, n = A.shape
     keep = np.zeros(m, bool)
     rows = np.flatnonzero(on_hull)
     if len(rows):
@@ -425,7 +448,7 @@ def _dual_hull_decisions(A, b, center, tol: Tolerance):
             r[own_col, cols] = -np.inf
             ok = (own > 2 * bound[rows]) & (r <= 0.0).all(axis=0)
             keep[rows[ok]] = True
-    return np.flatnonzero(keep), np.flatnonzero(drop)
+    return keep
 
 
 def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
@@ -456,15 +479,54 @@ def _irredundant_rows(A, b, Ae, be, center, tol: Tolerance, rng_seed: int,
         b_lp[drop] = _NO_BOUND
     undecided = alive.copy()
     undecided[list(certain)] = False
+    dropped = []  # (row, LP value, certificate multipliers) of each LP drop, in order
     for i in np.flatnonzero(undecided).tolist():
-        b_lp[i] = b[i] + 1.0  # row i relaxed by 1: the LP stays bounded, the verdict is below it
-        res = lp.maximize_trusted(A[i], A_lp, b_lp, Ae, be, tol, unit_rows=True)
-        if res.status == lp.OPTIMAL and res.value <= b[i] + tol.bound(b[i]):
+        res = _lp_redundancy(i, A_lp, b_lp, b, Ae, be, tol)
+        if res is not None:
             alive[i] = False
-            b_lp[i] = _NO_BOUND
-        else:  # not redundant, or unbounded/odd: keep it (never drop what is not proven redundant)
-            b_lp[i] = b[i]
+            dropped.append((i, res.value, res.y))
+    _confirm_on_final_rows(dropped, alive, A_lp, b_lp, b, Ae, be, tol)
     return np.flatnonzero(alive)
+
+
+def _confirm_on_final_rows(dropped, alive, A_lp, b_lp, b, Ae, be, tol: Tolerance) -> None:
+    """Make every LP drop hold on the rows that finally stay, to tolerance.
+
+    A drop's certificate ``a_i = sum_j y_j a_j`` may use rows ``j`` that an LP dropped after
+    it; on the final set those only hold to their own bound ``e_j``, so row ``i`` holds to
+    ``e_i = max(0, v_i - b_i) + sum_j y_j e_j`` (``v_i`` its LP value). Taken from the last
+    drop back (whose rows all stay, ``e = 0`` for a row that stays), a drop with
+    ``e_i > tol.bound(b_i)`` (or without multipliers) is re-proven over the rows alive now,
+    or put back.
+    """
+    excess = np.zeros(len(b))  # e_j: how far a dropped row may fail on the final set
+    for i, value, y in reversed(dropped):
+        if y is not None:
+            used = np.flatnonzero(y > 0)
+            e = max(0.0, value - b[i]) + float(y[used].dot(excess[used]))
+            if e <= tol.bound(b[i]):
+                excess[i] = e
+                continue
+        res = _lp_redundancy(i, A_lp, b_lp, b, Ae, be, tol)
+        if res is None:
+            alive[i] = True
+        else:
+            excess[i] = max(0.0, res.value - b[i])
+
+
+def _lp_redundancy(i, A_lp, b_lp, b, Ae, be, tol: Tolerance):
+    """The certified LP ``max a_i x`` over the rows of ``b_lp`` below DAQP's infinity (row
+    ``i`` relaxed by 1 so that the LP stays bounded; the verdict is below the relaxation) if
+    it proves row ``i`` redundant (``value <= b_i + tol``), else ``None``. A redundant row is
+    set to infinity in ``b_lp``; any other outcome keeps it (never drop what is not proven
+    redundant)."""
+    b_lp[i] = b[i] + 1.0
+    res = lp.maximize_trusted(A_lp[i], A_lp, b_lp, Ae, be, tol, unit_rows=True)
+    if res.status == lp.OPTIMAL and res.value <= b[i] + tol.bound(b[i]):
+        b_lp[i] = _NO_BOUND
+        return res
+    b_lp[i] = b[i]
+    return None
 
 
 def _rays_decide(A, b, Ae, be, center, tol: Tolerance, rng_seed: int, ray_targets,

@@ -345,3 +345,59 @@ def test_v_to_h_through_cdd_is_minimal_when_qhull_gives_up(monkeypatch):
     assert calls["n"] >= 3  # the cdd path ran and was checked against Qhull's facets
     assert len(b) == 6 and len(be) == 0
     assert Polytope(A, b) == reference
+
+
+def test_highs_optimum_comes_with_certified_multipliers(monkeypatch):
+    """With DAQP out of the way, HiGHS answers; its optimum is accepted with multipliers that
+    pass the same certificate (y >= 0, A'y = c, b'y = c'x), and forged multipliers are not
+    accepted: the LP then fails loudly instead of returning an uncertified value."""
+    from types import SimpleNamespace
+
+    from polyset import lp
+    from polyset.errors import SolverError
+
+    monkeypatch.setattr(lp, "_try_daqp", lambda *args, **kwargs: None)
+    A = np.vstack([np.eye(2), -np.eye(2), [[1.0, 1.0]]])
+    b = np.array([1.0, 1.0, 1.0, 1.0, 1.5])
+    c = np.array([1.0, 2.0])
+    res = lp.maximize(c, A, b)
+    assert res.solver == "highs" and np.isclose(res.value, 2.5)
+    assert np.all(res.y >= 0) and np.allclose(A.T @ res.y, c) and np.isclose(b @ res.y, res.value)
+
+    real = lp._highs
+
+    def forged(*args, **kwargs):
+        out = real(*args, **kwargs)
+        if out.status == 0:
+            return SimpleNamespace(status=0, x=out.x, message=out.message,
+                                   ineqlin=SimpleNamespace(marginals=np.zeros(len(b))),
+                                   eqlin=SimpleNamespace(marginals=np.zeros(0)))
+        return out
+
+    monkeypatch.setattr(lp, "_highs", forged)
+    with pytest.raises(SolverError):
+        lp.maximize(c, A, b)
+
+
+def test_an_lp_drop_that_the_final_rows_do_not_confirm_is_put_back():
+    """A row dropped on a certificate that used rows dropped after it is re-proven over the
+    rows that finally stay. Here the corner cut x + y <= 1.5 of the square is handed in as
+    such a drop (no multipliers): over the final rows it is a facet, so it comes back."""
+    from polyset.redundancy import _NO_BOUND, _confirm_on_final_rows
+    from polyset.tolerance import DEFAULT
+
+    A = np.vstack([np.eye(2), -np.eye(2), [[1.0, 1.0]]])
+    b = np.array([1.0, 1.0, 1.0, 1.0, 1.5])
+    A, b = A / np.linalg.norm(A, axis=1)[:, None], b / np.linalg.norm(A, axis=1)
+    alive = np.array([True, True, True, True, False])
+    b_lp = b.copy()
+    b_lp[4] = _NO_BOUND
+    _confirm_on_final_rows([(4, b[4], None)], alive, A, b_lp, b, np.zeros((0, 2)), np.zeros(0),
+                           DEFAULT)
+    assert alive.all() and b_lp[4] == b[4]
+    # A drop whose certificate rests only on final rows, within tolerance, is left alone.
+    alive[4] = False
+    b_lp[4] = _NO_BOUND
+    _confirm_on_final_rows([(4, b[4] - 1.0, np.r_[1.0, 1.0, 0.0, 0.0, 0.0])], alive, A, b_lp, b,
+                           np.zeros((0, 2)), np.zeros(0), DEFAULT)
+    assert not alive[4]

@@ -71,8 +71,10 @@ def test_every_dual_hull_decision_is_the_lps_decision(n, seed):
     assert not set(keep) & set(drop)
     alive = np.ones(len(b), bool)
     alive[drop] = False
-    for i in drop:  # redundant given the rows that stay: re-proven by an LP
-        assert lp_value_over_others(A, b, i, alive) <= b[i] + DEFAULT.bound(b[i])
+    kept = np.zeros(len(b), bool)
+    kept[keep] = True
+    for i in drop:  # redundant given the rows certified to stay alone: re-proven by an LP
+        assert lp_value_over_others(A, b, i, kept) <= b[i] + DEFAULT.bound(b[i])
     for i in keep:  # a facet: without it the set grows beyond tolerance
         assert lp_value_over_others(A, b, i, alive) > b[i] + DEFAULT.bound(b[i])
 
