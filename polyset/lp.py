@@ -97,11 +97,17 @@ def _feasible(A, b, Ae, be, x, tol: Tolerance) -> bool:
     return not (len(be) and np.any(np.abs(Ae @ x - be) / _row_norms(Ae) > tol.bound(be)))
 
 
-# Constant DAQP inputs, built once per size (DAQP reads them and never writes them;
+# Constant DAQP inputs, built once per shape (DAQP reads them and never writes them;
 # ``test_lp_leaves_cached_inputs_untouched`` checks that).
-_CACHE_LOWER: dict[int, np.ndarray] = {}
-_CACHE_SENSE: dict[int, np.ndarray] = {}
-_CACHE_HZERO: dict[int, np.ndarray] = {}
+_CONSTANTS: dict[tuple, np.ndarray] = {}
+
+
+def _constant(shape, value, dtype=np.float64) -> np.ndarray:
+    key = (shape, value, dtype)
+    arr = _CONSTANTS.get(key)
+    if arr is None:
+        arr = _CONSTANTS[key] = np.full(shape, value, dtype)
+    return arr
 
 
 def _writable(M) -> np.ndarray:
@@ -115,11 +121,8 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPRes
     """DAQP's answer with its certificate, or ``None`` when it cannot be certified.
 
     The certificate, each part on the scale of the policy (:mod:`polyset.tolerance`):
-
-    * primal: every row ``(a_i x - b_i) / ||a_i|| <= tol.bound(b_i)`` (equalities in ``|.|``);
-    * dual sign: ``y >= -absolute * max(1, ||c||)``;
-    * stationarity: ``||A'y + Ae'z - c|| <= absolute * max(1, ||c||)``;
-    * gap: ``|b'y + be'z - c'x| <= absolute + relative * max(1, |c'x|, sum_i |b_i y_i|)``.
+    primal, every row ``(a_i x - b_i) / ||a_i|| <= tol.bound(b_i)`` (equalities in ``|.|``);
+    dual, :func:`_dual_certified` (the one HiGHS's answers get too).
 
     ``unit_rows`` is the caller's promise that every row of ``A`` and ``Ae`` has unit norm
     (the primal check then needs no row norms).
@@ -135,17 +138,10 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPRes
         sense = np.concatenate([np.zeros(m, np.int32), np.full(me, 5, np.int32)])
     else:
         C, upper = _writable(A), _writable(b)
-        lower = _CACHE_LOWER.get(m)
-        if lower is None:
-            lower = _CACHE_LOWER[m] = np.full(m, -1e30)
-        sense = _CACHE_SENSE.get(m)
-        if sense is None:
-            sense = _CACHE_SENSE[m] = np.zeros(m, np.int32)
-    H0 = _CACHE_HZERO.get(n)
-    if H0 is None:
-        H0 = _CACHE_HZERO[n] = np.zeros((n, n))
+        lower = _constant(m, -1e30)
+        sense = _constant(m, 0, np.int32)
     stats.daqp += 1
-    x, _, flag, info = daqp.solve(H0, -c, C, upper, lower, sense,
+    x, _, flag, info = daqp.solve(_constant((n, n), 0.0), -c, C, upper, lower, sense,
                                   eps_prox=1e-2, primal_tol=tol.lp, iter_limit=5000)
     if flag != 1:
         return None
@@ -162,9 +158,22 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPRes
             r = r / _row_norms(C)
         if not np.all(r <= tol.bound(upper)):
             return None
+    return _dual_certified(c, C, upper, lam, m, x, "daqp", tol)
+
+
+def _dual_certified(c, C, upper, lam, m, x, solver: str, tol: Tolerance) -> LPResult | None:
+    """The optimum ``x`` (already re-verified) with multipliers ``lam`` for the rows
+    ``C x <= upper`` (the first ``m``; the rest equalities), or ``None`` unless they pass:
+
+    * dual sign: ``y >= -absolute * max(1, ||c||)``;
+    * stationarity: ``||C' lam - c|| <= absolute * max(1, ||c||)``;
+    * gap: ``|upper' lam - c'x| <= absolute + relative * max(1, |c'x|, sum_i |upper_i lam_i|)``
+      (judged on the terms of ``upper' lam``: their cancellation is rounding).
+    """
     cc = float(c.dot(c))
     dual_tol = tol.absolute * (1.0 if cc <= 1.0 else cc ** 0.5)
-    y_min = float(lam[lam.argmin()] if not me else lam[:m].min(initial=0.0))
+    # (argmin is the cheap form of a minimum here; the equality part has no sign.)
+    y_min = float(lam[lam.argmin()] if m == len(lam) else lam[:m].min(initial=0.0))
     if not y_min >= -dual_tol:
         return None
     resid = C.T.dot(lam)
@@ -176,13 +185,29 @@ def _try_daqp(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPRes
         lam[:m] = np.maximum(lam[:m], 0.0)
     primal = float(c.dot(x))
     gap = abs(float(upper.dot(lam)) - primal)
-    if not gap <= tol.bound(primal):
-        # Judge the gap on the size of the terms of b'y (their cancellation is rounding).
+    if not gap <= tol.bound(primal):  # the cheap bound first; the terms only if it fails
         finite = np.abs(upper) < 1e29  # rows at DAQP's infinity are absent
         terms = float(np.abs(upper[finite]) @ np.abs(lam[finite]))
         if not gap <= tol.bound(max(abs(primal), terms)):
             return None
-    return LPResult(OPTIMAL, primal, x, "daqp", lam[:m])
+    return LPResult(OPTIMAL, primal, x, solver, lam[:m])
+
+
+def dual_certified_many(c, C, upper, lam, x, tol: Tolerance):
+    """:func:`_dual_certified` row by row for ``r`` LPs with inequalities only, already
+    solved: objectives ``c`` (r, n), rows ``C`` (r, k, n) with offsets ``upper`` (r, k),
+    multipliers ``lam`` (r, k) and points ``x`` (r, n), re-verified by the caller. Returns
+    ``(certified, values)``, a mask and the values ``c'x``, (r,) each."""
+    dual_tol = tol.absolute * np.maximum(1.0, np.sqrt((c * c).sum(axis=1)))
+    resid = (C * lam[:, :, None]).sum(axis=1) - c
+    primal = (c * x).sum(axis=1)
+    y = np.maximum(lam, 0.0)  # the dual bound uses y >= 0 only
+    gap = abs((y * upper).sum(axis=1) - primal)
+    terms = abs(y * upper).sum(axis=1)
+    certified = ((lam >= -dual_tol[:, None]).all(axis=1)
+                 & ((resid * resid).sum(axis=1) <= dual_tol * dual_tol)
+                 & (gap <= tol.bound(np.maximum(abs(primal), terms))))
+    return certified, primal
 
 
 def _highs(c, A, b, Ae, be, tol: Tolerance, presolve: bool):
@@ -213,18 +238,11 @@ def _highs_certified(res, c, A, b, Ae, be, tol: Tolerance) -> LPResult | None:
     x = np.asarray(res.x)
     if not _feasible(A, b, Ae, be, x, tol):
         return None
+    # scipy reports d(min -c'x)/d(b): the multipliers of max c'x are their negatives.
     y = -np.asarray(res.ineqlin.marginals) if len(b) else np.zeros(0)
     z = -np.asarray(res.eqlin.marginals) if len(be) else np.zeros(0)
-    cc = float(c.dot(c))
-    dual_tol = tol.absolute * (1.0 if cc <= 1.0 else cc ** 0.5)
-    resid = -c + (A.T.dot(y) if len(b) else 0.0) + (Ae.T.dot(z) if len(be) else 0.0)
-    primal = float(c.dot(x))
-    gap = abs(float(b.dot(y) + be.dot(z)) - primal)
-    terms = float(np.abs(b).dot(np.abs(y)) + np.abs(be).dot(np.abs(z)))
-    if not (y.min(initial=0.0) >= -dual_tol and float(resid.dot(resid)) <= dual_tol ** 2
-            and gap <= tol.bound(max(abs(primal), terms))):
-        return None
-    return LPResult(OPTIMAL, primal, x, "highs", np.maximum(y, 0.0))
+    return _dual_certified(c, np.vstack([A, Ae]), np.r_[b, be], np.r_[y, z], len(b), x,
+                           "highs", tol)
 
 
 def _feasible_point(A, b, Ae, be, tol: Tolerance) -> np.ndarray | None:

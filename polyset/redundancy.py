@@ -389,15 +389,9 @@ def _dual_hull_decisions(A, b, center, tol: Tolerance):
             lam = np.linalg.solve(AF.transpose(0, 2, 1), Ai[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
             lam = None
-        if lam is not None:
-            resid = (AF * lam[:, :, None]).sum(axis=1) - Ai
-            value = (Ai * V[k]).sum(axis=1)
-            dual = (lam * bF).sum(axis=1)
-            terms = abs(lam * bF).sum(axis=1)
-            ok = ((lam >= -tol.absolute).all(axis=1)
-                  & ((resid * resid).sum(axis=1) <= tol.absolute ** 2)
-                  & (abs(dual - value) <= tol.bound(np.maximum(abs(value), terms)))
-                  & (value <= b[inside] + bound[inside]))
+        if lam is not None:  # the vertices V[k] are feasible (good): the LPs' certificate
+            ok, value = lp.dual_certified_many(Ai, AF, bF, lam, V[k], tol)
+            ok &= value <= b[inside] + bound[inside]
             drop[inside[ok]] = True
             facet_rows = F[ok]
 

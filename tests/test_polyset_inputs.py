@@ -165,9 +165,9 @@ def test_lp_leaves_cached_inputs_untouched():
     for b in (np.ones(12), -np.ones(12)):  # a bounded LP, then an infeasible one
         for c in rng.normal(size=(4, 3)):
             lp.maximize(c, A, b)
-    for cache, value in ((lp._CACHE_LOWER, -1e30), (lp._CACHE_SENSE, 0), (lp._CACHE_HZERO, 0.0)):
-        for arr in cache.values():
-            assert np.all(arr == value)
+    assert lp._CONSTANTS
+    for (_, value, _), arr in lp._CONSTANTS.items():
+        assert np.all(arr == value)
 
 
 def test_lp_certificate_judges_each_row_on_its_own_scale():
