@@ -36,7 +36,7 @@ import numpy as np
 
 from . import lp
 from .errors import EmptySetError
-from .tolerance import Tolerance, normalize_rows, resolve
+from .tolerance import Tolerance, group_equal_rows, normalize_rows, resolve
 
 _NO_BOUND = 1e30  # DAQP's infinity
 
@@ -68,35 +68,31 @@ def _dedupe_parallel(A, b, tol: Tolerance):
     """Drop parallel duplicates (keep the tightest); return also opposite pairs.
 
     Normals are flipped to one side of a fixed probe direction, so parallel and opposite rows
-    become equal normals; one sort brings them next to each other. A group of rows with the
-    same flipped normal keeps its tightest row of each sign, and a row of each sign form an
-    opposite pair (a slab). A pair that rounding separates stays apart, which callers tolerate
-    (see :func:`polyset.tolerance.group_equal_rows`).
+    become equal normals, grouped by :func:`polyset.tolerance.group_equal_rows`. Each group
+    keeps its tightest row of each sign, and a row of each sign form an opposite pair (a
+    slab). A pair that rounding separates stays apart, which callers tolerate.
     """
     m = len(b)
     if m < 2:
         return A, b, []
     scale = float(np.max(np.abs(b), initial=1.0))
     sign = np.where(A.dot(_sign_probe(A.shape[1])) >= 0.0, 1.0, -1.0)
-    F = A * sign[:, None]
-    order = np.lexsort(np.round(F, 7).T[::-1])
-    Fs = F[order]
-    same = tol.same_normal_mask(Fs[1:], Fs[:-1], scale)
-    if not same.any():
+    labels = group_equal_rows(A * sign[:, None], b, tol, normals_only=True)
+    grouped = np.flatnonzero(labels != np.arange(m))  # rows that joined an earlier row's group
+    if not len(grouped):
         return A, b, []
-    # Runs of equal flipped normals in the sorted order; the runs are few and short, so
-    # plain Python on lists beats numpy calls on tiny arrays.
-    starts = np.flatnonzero(np.r_[True, ~same])
-    ends = np.r_[starts[1:], m]
-    long = ends - starts > 1
-    order_l, sign_l, b_l = order.tolist(), sign.tolist(), b.tolist()
+    # The groups are few and small: plain Python on lists beats numpy calls on tiny arrays.
+    groups: dict[int, list[int]] = {}
+    for i, g in zip(grouped.tolist(), labels[grouped].tolist()):
+        groups.setdefault(g, [g]).append(i)
+    sign_l, b_l = sign.tolist(), b.tolist()
     drop = np.zeros(m, bool)
     dropped: list[int] = []
     pairs = []
-    for start, end in zip(starts[long].tolist(), ends[long].tolist()):
+    for members in groups.values():
         tightest = []
         for side in (1.0, -1.0):
-            rows = [i for i in order_l[start:end] if sign_l[i] == side]
+            rows = [i for i in members if sign_l[i] == side]
             if rows:
                 best = min(rows, key=lambda i: (b_l[i], i))
                 dropped += [i for i in rows if i != best]
