@@ -173,7 +173,7 @@ def _dual_certified(c, C, upper, lam, m, x, solver: str, tol: Tolerance) -> LPRe
     cc = float(c.dot(c))
     dual_tol = tol.absolute * (1.0 if cc <= 1.0 else cc ** 0.5)
     # (argmin is the cheap form of a minimum here; the equality part has no sign.)
-    y_min = float(lam[lam.argmin()] if m == len(lam) else lam[:m].min(initial=0.0))
+    y_min = float(lam[lam.argmin()] if 0 < m == len(lam) else lam[:m].min(initial=0.0))
     if not y_min >= -dual_tol:
         return None
     resid = C.T.dot(lam)

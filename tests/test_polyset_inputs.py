@@ -401,3 +401,16 @@ def test_an_lp_drop_that_the_final_rows_do_not_confirm_is_put_back():
     _confirm_on_final_rows([(4, b[4] - 1.0, np.r_[1.0, 1.0, 0.0, 0.0, 0.0])], alive, A, b_lp, b,
                            np.zeros((0, 2)), np.zeros(0), DEFAULT)
     assert not alive[4]
+
+
+@pytest.mark.parametrize("with_equality", [False, True])
+def test_lp_without_inequalities_is_certified(with_equality):
+    """An LP with no inequality rows (only equalities, or no rows at all) still gets its
+    certificate: the sign check has nothing to look at and must not fail on that."""
+    from polyset import lp
+
+    Ae, be = (np.array([[1.0, 1.0]]), np.array([2.0])) if with_equality else (None, None)
+    res = lp.maximize(np.zeros(2), np.zeros((0, 2)), np.zeros(0), Ae, be)
+    assert res.status == lp.OPTIMAL and res.value == 0.0
+    if with_equality:
+        assert np.isclose(res.x.sum(), 2.0)
