@@ -16,6 +16,7 @@ from .errors import (
     UnboundedSetError,
     UncertifiedLPError,
 )
+from .measure import VolumeResult, monte_carlo_volume, volume
 from .operations import (
     affine_map,
     cartesian_product,
@@ -38,8 +39,8 @@ __version__ = "0.1.0"
 __all__ = [
     "DEFAULT", "EmptySetError", "InvalidInputError", "NumericalError", "Polytope",
     "PolysetError", "SolverError", "Tolerance", "UnboundedSetError", "UncertifiedLPError",
-    "Zonotope", "affine_map",
+    "VolumeResult", "Zonotope", "affine_map",
     "cartesian_product", "convex_hull", "intersection", "inverse_affine_map", "lp",
-    "minkowski_sum", "pontryagin_difference", "project", "sample", "shadow",
-    "sum_with_segment", "translate",
+    "minkowski_sum", "monte_carlo_volume", "pontryagin_difference", "project", "sample",
+    "shadow", "sum_with_segment", "translate", "volume",
 ]

@@ -12,10 +12,9 @@ operations that need boundedness (vertices-only hull, volume, sampling) raise
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from . import lp
-from .errors import EmptySetError, InvalidInputError, UnboundedSetError
+from .errors import EmptySetError, InvalidInputError
 from .hv import extreme_points, h_to_v, v_to_h
 from .redundancy import _canonical_order, minimal_hrep
 from .tolerance import Tolerance, normalize_rows, resolve
@@ -485,24 +484,15 @@ class Polytope:
         return np.atleast_1d(lo), np.atleast_1d(hi)
 
     def volume(self) -> float:
-        """Lebesgue measure in ``R^n``: exact (triangulation of the vertices) for bounded
-        full-dimensional sets, 0 for empty or lower-dimensional ones.
+        """Lebesgue measure in ``R^n``; 0 for empty or lower-dimensional sets.
 
-        Raises :class:`UnboundedSetError` for an unbounded set.
+        See :func:`polyset.measure.volume` (the method chosen, the algorithm and its source,
+        an error estimate); this returns its value only. Raises :class:`UnboundedSetError`
+        for an unbounded set and :class:`polyset.errors.NumericalError` when the volume could
+        not be computed.
         """
-        if self.is_empty:
-            return 0.0
-        if not self.is_bounded:
-            raise UnboundedSetError("the volume of an unbounded set is infinite")
-        if not self.is_full_dimensional:
-            return 0.0
-        V = self.vertices
-        if self._n == 1:
-            return float(V.max() - V.min())
-        try:
-            return float(ConvexHull(V).volume)
-        except QhullError as exc:
-            raise UnboundedSetError(f"volume: hull of the vertices failed: {exc}") from None
+        from .measure import volume
+        return volume(self).value
 
     # ------------------------------------------------------------------ operations
     def __and__(self, other: Polytope) -> Polytope:
