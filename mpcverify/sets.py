@@ -710,25 +710,37 @@ def rpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_facets: int = 200,
 
 def mrpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_s: int = 1000,
                tol: Tolerance | None = None, name: str = "mRPI_outer",
-               max_facets: int = 20_000) -> SetResult:
+               max_facets: int = 20_000, too_large: str = "template",
+               template_facets: int = 200) -> SetResult:
     """ε-outer approximation of the minimal robust positively invariant set ``F∞``.
 
     Raković, Kerrigan, Kouramas & Mayne, "Invariant approximations of the minimal robust
     positively invariant set", IEEE TAC 50(3), 2005, Algorithm 1: find the smallest ``s`` with
     ``α(s) = max_i h_W(A^s' f_i) / g_i <= ε / (ε + M(s))`` for ``W = {f_i' w <= g_i}``, then
     ``F(α, s) = (1 - α)^{-1} ⊕_{i<s} A^i W`` is robust positively invariant and
-    ``F∞ ⊆ F(α, s) ⊆ F∞ ⊕ B_ε^∞``. ``details`` holds ``s``, ``alpha`` and ``representation``.
+    ``F∞ ⊆ F(α, s) ⊆ F∞ ⊕ B_ε^∞``.
 
-    The set is returned exactly in H-form. A box or segment ``W`` makes ``⊕ A^i W`` a
-    zonotope whose facets come from its generators (:meth:`polyset.zonotope.Zonotope.to_polytope`),
-    when at most ``max_facets`` (always in 2-D); any other ``W`` is summed by the general
-    Minkowski sum. When the exact H-form is too large (a 4-D loop at ``ε = 1e-3`` has
-    millions of candidate facets) this raises :class:`polyset.errors.NumericalError`: use
-    :func:`mrpi_zonotope` (the same set as a zonotope, exact support) or :func:`rpi_outer`
-    (an RPI polytope with a bounded number of facets).
+    What is returned (``details["representation"]`` says which):
+
+    * ``"zonotope facets"`` — ``W`` a box or segment and the exact H-form of the zonotope
+      ``F(α, s)`` has at most ``max_facets`` facets (always in 2-D;
+      :meth:`polyset.zonotope.Zonotope.to_polytope`): ``F(α, s)`` itself, exactly.
+    * ``"Minkowski sum"`` — any other ``W``: ``F(α, s)`` by the general Minkowski sum, exactly.
+    * ``"template"`` — ``W`` a box or segment whose ``F(α, s)`` has too many facets (a 4-D loop
+      at ``ε = 1e-3`` has millions of candidates) and ``too_large="template"``: the RPI
+      polytope of :func:`rpi_outer` with ``template_facets`` facets. It is robust positively
+      invariant (checked row by row), contains ``F(α, s) ⊇ F∞``, and is **not** within
+      ``ε`` of ``F∞``: in each template direction ``h_Ω(d) <= h_F∞(d) + ε ||d||_1 +
+      template_gap`` (``details``). ``details["exact"]`` is ``False`` then.
+
+    ``too_large="raise"`` raises :class:`polyset.errors.NumericalError` instead of the
+    template (then use :func:`mrpi_zonotope`, the same set as a zonotope with exact support).
+    ``details`` also holds ``s``, ``alpha``, ``M``, ``eps`` and ``statement``.
     """
     from polyset.zonotope import Zonotope
 
+    if too_large not in ("template", "raise"):
+        raise InvalidInputError(f"too_large must be 'template' or 'raise', got {too_large!r}")
     A_cl, tol = _check_mrpi_inputs(A_cl, W, eps, tol)
     found = _rakovic_s_alpha(A_cl, W, eps, max_s)
     if found is None:
@@ -740,8 +752,21 @@ def mrpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_s: int = 1000,
         zonotopic = True
     except InvalidInputError:
         zonotopic = False
+    exact = "F∞ ⊆ F(α, s) ⊆ F∞ ⊕ B_ε^∞ (Raković et al. 2005), F(α, s) robust positively invariant"
     if zonotopic:
         Z, _, _ = mrpi_zonotope(A_cl, W, eps, max_s=max_s, tol=tol)
+        bound = Z.facet_count_bound()
+        if bound > max_facets and too_large == "template":
+            rpi = rpi_outer(A_cl, W, eps, max_facets=template_facets, max_s=max_s, tol=tol,
+                            name=name)
+            return SetResult(rpi.set, name, s, rpi.converged, tol, None, {
+                **rpi.details, "s": s, "alpha": alpha, "M": M, "eps": eps, "exact": False,
+                "representation": "template",
+                "reason": f"the exact H-form of F(α, s) has up to {bound} facets > max_facets "
+                          f"{max_facets}: returned an RPI template outer approximation with "
+                          f"{rpi.set.n_constraints} facets, not F(α, s)",
+                "statement": "A_cl Ω ⊕ W ⊆ Ω and Ω ⊇ F(α, s) ⊇ F∞; in each template "
+                             "direction h_Ω(d) <= h_F∞(d) + ε ||d||_1 + template_gap"})
         S = Z.to_polytope(max_facets=max_facets)
         representation = "zonotope facets"
     else:
@@ -752,7 +777,8 @@ def mrpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_s: int = 1000,
         S = Fs.scale(1.0 / (1.0 - alpha))
         representation = "Minkowski sum"
     return SetResult(S, name, s, True, tol, None, {"s": s, "alpha": alpha, "M": M, "eps": eps,
-                                                  "representation": representation})
+                                                  "representation": representation,
+                                                  "exact": True, "statement": exact})
 
 
 def max_robust_positive_invariant(A_cl, X: Polytope, W: Polytope, **kwargs) -> SetResult:

@@ -18,11 +18,12 @@ from mpcverify import (
     feasible_set_contains,
     lqr,
     lqr_terminal_set,
+    mrpi_outer,
     mrpi_zonotope,
     pre_set,
     rpi_outer,
 )
-from polyset import Polytope
+from polyset import NumericalError, Polytope
 
 
 def _x_subsystem(Q, R):
@@ -103,14 +104,32 @@ def test_a_step_that_cannot_be_completed_says_what_is_returned():
     assert "max_facets" in res.details["reason"]
 
 
+@pytest.fixture(scope="module", params=[SEED_TUNING, UNIT_TUNING], ids=["seed", "unit"])
+def x15(request):
+    s, K, T = _x_subsystem(*request.param)
+    return s, T, controllable_set(s, T, 15)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("tuning", [SEED_TUNING, UNIT_TUNING], ids=["seed", "unit"])
-def test_x_subsystem_X15_every_facet_certified(tuning):
-    s, K, T = _x_subsystem(*tuning)
-    res = controllable_set(s, T, 15)
+def test_x_subsystem_X15_every_facet_certified(x15):
+    s, T, res = x15
     assert res.converged and res.iterations == 15
     assert all(c["certified"] == c["facets"] for c in res.details["certificates"])
     _boundary_agreement(s, T, 15, res.set, 20)
+
+
+@pytest.mark.slow
+def test_x_subsystem_X15_volume_lies_in_the_monte_carlo_interval(x15):
+    """The facet decomposition's volume of X_15 (thousands of facets, no vertex enumeration)
+    inside a 99.9 % Clopper–Pearson interval of 4·10^5 hit-or-miss samples in its box."""
+    from polyset import monte_carlo_volume, volume
+
+    _, _, res = x15
+    v = volume(res.set)
+    assert v.method == "facets" and v.details["failed_facets"] == 0
+    assert v.relative_error < 1e-6
+    est, lo, hi = monte_carlo_volume(res.set, 400_000, rng=0, confidence=0.999)
+    assert lo <= v.value <= hi and hi - lo < 0.05 * est
 
 
 def test_z_and_yaw_feasible_sets_reach_the_seed_horizon():
@@ -140,3 +159,22 @@ def test_rpi_outer_of_the_x_ancillary_loop_in_4d():
     F, s_, alpha = mrpi_zonotope(Acl, W, 1e-3)
     assert F.is_subset_of(O) and s_ == res.details["s"]
     assert res.details["relative_template_gap"] < 0.2
+
+
+def test_mrpi_outer_in_4d_returns_the_template_rpi_set_and_says_so():
+    """The same loop through ``mrpi_outer``: F(α, s) has millions of candidate facets, so the
+    RPI template set is returned, marked as not the ε-approximation; ``too_large="raise"``
+    keeps the old behaviour."""
+    s = Quadcopter().subsystems()["x"]
+    K, _ = lqr(s.A, s.B, np.eye(4), np.eye(1))
+    Acl = s.A - s.B @ K
+    W = Polytope.from_box(-np.ones(4), np.ones(4))
+    res = mrpi_outer(Acl, W, 1e-3)
+    assert res.converged and res.details["representation"] == "template"
+    assert res.details["exact"] is False and "not F(α, s)" in res.details["reason"]
+    O = res.set
+    assert O.n_constraints <= 200 and O.contains(O.affine_map(Acl) + W)
+    F, s_, _ = mrpi_zonotope(Acl, W, 1e-3)
+    assert F.is_subset_of(O) and res.details["s"] == s_
+    with pytest.raises(NumericalError, match="max_facets"):
+        mrpi_outer(Acl, W, 1e-3, too_large="raise")
