@@ -410,6 +410,8 @@ def _sets(cfg, path: Path, run_id: str) -> int:
     from mpcverify.lqr import lqr
     from mpcverify.results import Results
     from mpcverify.sets import controllable_set, lqr_terminal_set
+    from polyset import volume
+    from polyset.errors import PolysetError
 
     subsystems = {}
     for spec in cfg.subsystems:
@@ -421,9 +423,17 @@ def _sets(cfg, path: Path, run_id: str) -> int:
              f"{feas.set.n_constraints} facets: {feas.details['returned']}"
              + ("" if feas.converged else f" ({feas.details.get('reason')})"))
         _log(f"{spec.name}: facets per step {feas.details['facets']}")
+        try:
+            vol = volume(feas.set)
+            _log(f"{spec.name}: volume of K_{feas.iterations} {vol.describe()}")
+            measured = {"volume": vol.value, "volume_error": vol.error, "volume_method": vol.method}
+        except PolysetError as exc:  # say why; never print a number that was not computed
+            _log(f"{spec.name}: volume of K_{feas.iterations} not computed "
+                 f"({type(exc).__name__}: {exc})")
+            measured = {"volume": None, "volume_note": f"{type(exc).__name__}: {exc}"}
         subsystems[spec.name] = {"A": s.A.tolist(), "B": s.B.tolist(), "sets": [
             term.to_dict() | {"name": "terminal_set"},
-            feas.to_dict() | {"name": "feasible_set", "horizon": spec.N}]}
+            feas.to_dict() | {"name": "feasible_set", "horizon": spec.N} | measured]}
     meta = {"name": cfg.name, "config": cfg.path, "command": "sets"}
     _write_documents({path: Results((), meta, {"subsystems": subsystems}, run_id)}, run_id)
     return EXIT_PASS

@@ -95,6 +95,10 @@ def test_sets_command_writes_minimal_sets(tmp_path):
     sets = data["subsystems"]["double_integrator"]["sets"]
     assert [s["name"] for s in sets] == ["terminal_set", "feasible_set"]
     assert all(len(s["A"]) == len(s["b"]) > 0 for s in sets)
+    feasible = sets[1]
+    assert feasible["volume"] > 0 and feasible["volume_method"] == "halfspaces"
+    assert 0 <= feasible["volume_error"] < 1e-6 * feasible["volume"]
+    assert "volume of K_" in r.stderr + r.stdout
 
 
 # --------------------------------------------------------------------------------------------

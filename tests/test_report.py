@@ -88,6 +88,19 @@ def test_quadcopter_json_has_each_check_once_and_the_seed_claims_as_checks(quad_
     assert table == v
 
 
+def test_the_feasible_sets_have_a_computed_volume_with_its_method(quad_report):
+    """The 4-D K_i of x and y by the facet decomposition (no vertex enumeration), in the JSON
+    with its error estimate and in the PDF with how it was computed."""
+    _, pages, data = quad_report
+    feas = data["sections"]["feasible_sets"]
+    for name in ("x", "y"):
+        row = feas[name]
+        assert row["volume"] > 0 and row["volume_method"] == "facets"
+        assert row["volume_error"] < 1e-6 * row["volume"]
+    text = " ".join(pages)
+    assert "facet decomposition, Lasserre 1983" in re.sub(r"\s+", " ", text)
+
+
 def test_quadcopter_pdf_shows_each_check_once(quad_report):
     _, pages, data = quad_report
     text = "\n".join(pages)

@@ -7,6 +7,7 @@ from itertools import combinations
 
 import numpy as np
 
+from polyset import volume
 from polyset.errors import PolysetError
 
 from .. import figures
@@ -46,6 +47,14 @@ def _projection_figure(system, units, term, feas, starts, label_feas: str) -> by
     return figures.png(fig)
 
 
+_METHOD_NAMES = {
+    "vertices": "triangulation of its vertices",
+    "halfspaces": "Qhull's halfspace intersection",
+    "facets": "facet decomposition, Lasserre 1983, with 3-D facets by Qhull",
+    "exact": "exact",
+}
+
+
 @register
 class FeasibleSets(Section):
     key = "feasible_sets"
@@ -59,11 +68,11 @@ class FeasibleSets(Section):
         self.subsystems = sets.subsystems
         for name, s in sets.subsystems.items():
             feas = s.feasible
-            try:
-                volume, why = float(feas.set.volume()), None
-            except PolysetError as exc:  # the vertices of a set with thousands of facets
-                volume, why = None, f"not computed ({type(exc).__name__}: {exc})"
-            self.rows[name] = {"details": feas.details, "volume": volume, "volume_note": why,
+            try:  # facet decomposition in 4-D: no vertex enumeration of the whole set
+                vol, why = volume(feas.set), None
+            except PolysetError as exc:
+                vol, why = None, f"not computed ({type(exc).__name__}: {exc})"
+            self.rows[name] = {"details": feas.details, "volume": vol, "volume_note": why,
                                "facets": feas.set.n_constraints, "converged": feas.converged}
 
     def data(self) -> dict:
@@ -73,7 +82,11 @@ class FeasibleSets(Section):
             certs = d.get("certificates", [])
             out[name] = {"facets_per_step": d.get("facets"), "seconds_per_step": d.get("seconds"),
                          "methods": d.get("methods"), "returned": d.get("returned"),
-                         "reason": d.get("reason"), "volume": r["volume"],
+                         "reason": d.get("reason"),
+                         "volume": None if r["volume"] is None else r["volume"].value,
+                         "volume_error": None if r["volume"] is None else r["volume"].error,
+                         "volume_method": None if r["volume"] is None else r["volume"].method,
+                         "volume_note": r["volume_note"],
                          "certified_per_step": [c["certified"] for c in certs],
                          "max_excess": max((c["max_excess"] for c in certs), default=None),
                          "max_gap": max((c["max_gap"] for c in certs), default=None)}
@@ -100,8 +113,11 @@ class FeasibleSets(Section):
                               d["methods"][i - 1] if 0 < i <= len(d.get("methods", [])) else
                               ("target ∩ X" if i == 0 else ""),
                               f"{c['certified']} / {c['facets']}" if c else ""])
-            vol = (f"volume {num(r['volume'])}" if r["volume"] is not None
-                   else f"volume {esc(r['volume_note'])}")
+            v = r["volume"]
+            units = "·".join(u for u in self.subsystems[name].spec.state_units if u)
+            vol = (f"volume {num(v.value)}{' ' + esc(units) if units else ''} (estimated "
+                   f"relative error {v.relative_error:.0e}; {_METHOD_NAMES[v.method]})"
+                   if v is not None else f"volume {esc(r['volume_note'])}")
             text = (f"Subsystem {esc(name)}: {esc(d.get('returned', ''))}; {r['facets']} facets; "
                     f"{vol}.")
             if d.get("reason"):
