@@ -28,8 +28,16 @@ class CondensedQP:
     """A parametric QP in ``x0`` (see module docstring), on one DAQP workspace.
 
     The workspace (``daqp.Model``) is set up once, so ``H`` is factorized once; each solve
-    updates only ``f`` and the upper bounds ``w + E x0``.
+    updates only ``f`` and the upper bounds ``w + E x0`` and starts from the empty active set
+    (not from the previous solve's), so an answer depends on its own problem only: a campaign
+    gives the same digits however its trajectories are chunked or ordered.
+
+    ``unconstrained_first`` (class attribute, default True): :meth:`solve_many` answers rows
+    whose unconstrained minimizer is feasible without DAQP; False sends every row to DAQP
+    (``bench/bench_nonlinear.py`` times both in one run).
     """
+
+    unconstrained_first: bool = True
 
     def __init__(self, H, G, w, E, tol: Tolerance | None = None, primal_tol: float = 1e-9):
         self.H = np.ascontiguousarray((H + H.T) / 2)
@@ -84,7 +92,7 @@ class CondensedQP:
             self._workspace[0] = model
             model.settings = {"primal_tol": self.primal_tol}
         else:
-            model.update(f=f, bupper=upper)
+            model.update(f=f, bupper=upper, sense=self._sense)
         U, val, flag, _ = model.solve()
         return U, val, flag
 
@@ -121,11 +129,32 @@ class CondensedQP:
             return None, np.nan, f"verification_failed(violation={viol:.2e})", time.perf_counter() - t0
         return U, val, "optimal", time.perf_counter() - t0
 
+    def _unconstrained(self, F):
+        """``(U, values)``: the unconstrained minimizers ``U = −H⁻¹ f`` of every row ``f`` of
+        ``F`` with one step of iterative refinement, and ``1/2 U'HU + f'U = f'U / 2``, row-wise
+        (``einsum``: a row's numbers do not depend on the batch nor on BLAS threads)."""
+        if getattr(self, "_Hinv", None) is None:
+            try:  # H = L L' (raises unless H is numerically positive definite)
+                Linv = np.linalg.inv(np.linalg.cholesky(self.H))
+                self._Hinv = np.ascontiguousarray(Linv.T @ Linv)
+            except np.linalg.LinAlgError:
+                self._Hinv = False
+        if self._Hinv is False:  # no fast path: every row goes to DAQP (which then reports)
+            return np.full((len(F), self.H.shape[0]), np.nan), np.full(len(F), np.nan)
+        U = -np.einsum("ij,kj->ki", self._Hinv, F)
+        residual = np.einsum("ij,kj->ki", self.H, U) + F
+        U -= np.einsum("ij,kj->ki", self._Hinv, residual)
+        # at the minimizer (H U = −f) the value 1/2 U'HU + f'U equals f'U / 2
+        return U, 0.5 * np.einsum("ki,ki->k", F, U)
+
     def solve_many(self, X0, F):
         """Solve for every row of ``X0`` (``k x n``) with linear terms ``F`` (``k x Nm``).
 
-        The same QPs as :meth:`solve`, one DAQP solve each, with the linear algebra around
-        them (bounds, the initial-state rows, the re-verification) done once for the batch.
+        The same QPs as :meth:`solve`, with the linear algebra around them (bounds, the
+        initial-state rows, the re-verification) done once for the batch. A row whose
+        unconstrained minimizer ``−H⁻¹ f`` satisfies every constraint exactly is answered by
+        it (for a strictly convex QP that point is the optimum; DAQP returns it too, with an
+        empty active set, up to rounding); every other row is one DAQP solve.
         Returns ``(U, values, statuses, seconds)``: ``U`` is ``k x Nm`` with a NaN row
         wherever a problem was not solved and verified, ``statuses`` a list of status words,
         ``seconds`` the wall time of the whole batch.
@@ -143,24 +172,35 @@ class CondensedQP:
         U = np.full((k, self.G.shape[1]), np.nan)
         values = np.full(k, np.nan)
         attempt = np.ones(k, bool)
-        solved = np.zeros(k, bool)
         if self._has_free:
             attempt = np.all(bounds[:, self._m:] >= 0.0, axis=1)  # False for NaN too
             for i in np.flatnonzero(~attempt).tolist():
                 statuses[i] = "infeasible_initial_state"
+        # Rows whose unconstrained minimizer -H⁻¹f satisfies every constraint (no tolerance) are
+        # solved by it: for a strictly convex QP a feasible unconstrained minimizer is the
+        # optimum (KKT with zero multipliers; DAQP would return the same point with an empty
+        # active set). Inside a terminal set that is most rows; the others go to DAQP.
+        if self.unconstrained_first and attempt.any():
+            rows = np.flatnonzero(attempt)
+            Uf, vf = self._unconstrained(F[rows])
+            rf = np.einsum("ij,kj->ki", self.G, Uf)
+            ok = np.all(rf <= upper[rows], axis=1)  # False for NaN too
+            U[rows[ok]], values[rows[ok]] = Uf[ok], vf[ok]
+            attempt[rows[ok]] = False  # exactly feasible: the verification below holds a fortiori
+        by_daqp = np.zeros(k, bool)
         for i in np.flatnonzero(attempt).tolist():
             Ui, val, flag = self._daqp(F[i], upper[i])
             if flag == 1:
                 U[i] = Ui
                 values[i] = val
-                solved[i] = True
+                by_daqp[i] = True
             else:
                 statuses[i] = DAQP_STATUS.get(flag, f"daqp_exitflag_{flag}")
-        # Re-verify every solution, each row of G to its own bound of the policy.
-        r = np.einsum("ij,kj->ki", self.G, U[solved])
-        r -= upper[solved]
-        bad = ~np.all(r <= self.tol.bound(upper[solved]), axis=1)  # NaN counts as violated
-        for i, v in zip(np.flatnonzero(solved)[bad].tolist(), r[bad].max(axis=1).tolist()):
+        # Re-verify every solution from DAQP, each row of G to its own bound of the policy.
+        r = np.einsum("ij,kj->ki", self.G, U[by_daqp])
+        r -= upper[by_daqp]
+        bad = ~np.all(r <= self.tol.bound(upper[by_daqp]), axis=1)  # NaN counts as violated
+        for i, v in zip(np.flatnonzero(by_daqp)[bad].tolist(), r[bad].max(axis=1).tolist()):
             statuses[i] = f"verification_failed(violation={v:.2e})"
             U[i] = np.nan
             values[i] = np.nan

@@ -230,6 +230,63 @@ def test_solve_many_gives_what_solve_gives_row_by_row(reference):
         mpc.solve_many(np.zeros((3, 2)))
 
 
+def test_batched_qp_answers_inactive_rows_without_the_solver_and_active_rows_with_it(monkeypatch):
+    """``CondensedQP.solve_many`` answers a row whose unconstrained minimizer is feasible by
+    that point (the optimum of a strictly convex QP) and sends every other row to DAQP: deep
+    inside the terminal set no DAQP call is made, near the constraints some are, and both
+    give what one DAQP solve per row gives."""
+    from controllers.qp import CondensedQP
+
+    Q, R, N = REGULATOR_TUNING["x"]
+    mpc = LinearMPC(SUBS["x"], Q, R, N)
+    calls = []
+    daqp = CondensedQP._daqp
+    monkeypatch.setattr(CondensedQP, "_daqp", lambda self, f, up: calls.append(1) or daqp(self, f, up))
+    for X0, expect_calls in ((mpc.Xf.sample(80, 5) * 0.5, False), (mpc.Xf.sample(80, 6) * 1.4, True)):
+        calls.clear()
+        many = mpc.solve_many(X0)
+        assert bool(calls) == expect_calls and len(calls) < len(X0)
+        for x, rb in zip(X0, many):
+            r1 = mpc.solve(x)
+            assert (r1.feasible, r1.status) == (rb.feasible, rb.status)
+            if r1.feasible:
+                assert np.allclose(rb.u_pred, r1.u_pred, rtol=0, atol=1e-10)
+                assert rb.value == pytest.approx(r1.value, rel=1e-10, abs=1e-12)
+
+
+def test_target_workspace_reused_across_references_and_disturbances_gives_fresh_targets():
+    """One ``SteadyStateTarget`` per design (a DAQP workspace warm-started from the previous
+    target) gives, for a sequence of references and disturbances that switches between exact,
+    closest-admissible and no target, what a problem set up afresh each time gives."""
+    from controllers.mpc import NoAdmissibleTarget, SteadyStateTarget, TrackingMPC, steady_state_target
+    from mpcverify import LinearSystem
+    from polyset import Polytope
+
+    # x+ = 0.5 x + (u + d), |u| <= 1: steady states x = 2 (u + d); |x| <= 10
+    scalar = LinearSystem(np.array([[0.5]]), np.array([[1.0]]), Polytope.from_box([-10], [10]),
+                          Polytope.from_box([-1], [1]))
+    z = TrackingMPC(SUBS["z"], *TRACKING_TUNING["z"], output=1)  # d beyond U: no target
+    rng = np.random.default_rng(4)
+    for system, C, target, d_max in ((scalar, [[1.0]], SteadyStateTarget(scalar, [[1.0]]), 0.5),
+                                     (SUBS["z"], z.C, lambda r, d: z.target(r[0], d), 1.0)):
+        kinds = []
+        for r, d in zip(rng.uniform(-4, 4, 40), rng.uniform(-d_max, d_max, 40)):
+            try:
+                fresh = steady_state_target(system, C, [r], [d])
+            except NoAdmissibleTarget:
+                with pytest.raises(NoAdmissibleTarget):
+                    target([r], [d])
+                kinds.append("none")
+                continue
+            xs, us, exact = target([r], [d])
+            kinds.append(exact)
+            assert exact == fresh[2]
+            assert np.allclose(xs, fresh[0], atol=1e-7) and np.allclose(us, fresh[1], atol=1e-7)
+        assert len(set(kinds)) >= 2  # the sequence does switch kinds (warm start tested)
+    with pytest.raises(ValueError):
+        SteadyStateTarget(SUBS["z"], [[1.0, 0.0, 0.0]])
+
+
 def test_tracking_solve_many_gives_what_solve_gives():
     """The tracking controller's batch: one target for the reference, then the same problems
     as one call per state (so a tracking campaign runs in lockstep with the same findings)."""
