@@ -29,7 +29,7 @@ from polyset import Polytope
 from polyset.errors import InvalidInputError
 from polyset.polytope import as_matrix
 
-from .qp import CondensedQP, solve_dense_qp
+from .qp import CondensedQP
 
 
 def prediction_matrices(A, B, N):
@@ -195,8 +195,11 @@ class LinearMPC:
         if xs_stack is None:
             const = np.einsum("ki,ij,kj->k", X, self._x_cost, X)
         else:
-            d = free - xs_stack
-            const = np.einsum("ki,ij,kj->k", d, self.Qbar, d) + u_cost
+            # d' Qbar d block by block (Qbar = diag(Q, …, Q, P)): (N+1) n² per row, not
+            # ((N+1) n)²; row-wise, so a row's value does not depend on the batch
+            d = (free - xs_stack).reshape(k, N + 1, n)
+            const = (np.einsum("kti,ij,ktj->k", d[:, :N], self.Q, d[:, :N])
+                     + np.einsum("ki,ij,kj->k", d[:, N], self.P, d[:, N]) + u_cost)
         Xp = (free + np.einsum("ij,kj->ki", self.Gam, U)).reshape(k, N + 1, n)
         Up = U.reshape(k, N, m)
         values = values + const
@@ -223,46 +226,124 @@ class NoAdmissibleTarget(MpcVerifyError):
     """No steady state satisfies the constraints (for the given disturbance estimate)."""
 
 
+class SteadyStateTarget:
+    """The steady-state target problem of one design, set up once and solved for any ``(r, d)``.
+
+    For output reference ``r`` and input disturbance ``d`` (``x⁺ = A x + B (u + d)``): first
+    the minimum-norm input problem::
+
+        min  u_s' R_s u_s   s.t.  (I − A) x_s − B u_s = B d,  C x_s = r,  x_s ∈ X,  u_s ∈ U;
+
+    if it is infeasible, the closest admissible steady state::
+
+        min  (C x_s − r)' Q_s (C x_s − r)   s.t.  (I − A) x_s − B u_s = B d,  x_s ∈ X,  u_s ∈ U
+
+    (both with a 1e-9 regularization of the Hessian, which makes the optimum unique). Only
+    the right-hand sides of the equalities and the fallback's linear term depend on
+    ``(r, d)``, so each problem lives on one DAQP workspace (``H`` factorized once; a
+    campaign asks for a new target at every step of every trajectory of the offset-free
+    design). Every answer is re-verified against every constraint with the tolerance policy,
+    as :func:`controllers.qp.solve_dense_qp` does.
+    """
+
+    def __init__(self, system: LinearSystem, C, Rs=None, Qs=None, tol=None):
+        from polyset.tolerance import resolve
+
+        n, m = system.n, system.m
+        self.system, self.tol = system, resolve(tol)
+        self.C = np.atleast_2d(np.asarray(C, float))
+        p = len(self.C)
+        if self.C.shape[1] != n:
+            raise DimensionError(f"C has {self.C.shape[1]} columns; the system has n = {n} states")
+        Rs = np.eye(m) if Rs is None else np.atleast_2d(np.asarray(Rs, float))
+        self.Qs = np.eye(p) if Qs is None else np.atleast_2d(np.asarray(Qs, float))
+        HX, hX = system.X.A, system.X.b
+        HU, hU = system.U.A, system.U.b
+        self._Ain = np.vstack([np.c_[HX, np.zeros((len(hX), m))], np.c_[np.zeros((len(hU), n)), HU]])
+        self._bin = np.r_[hX, hU]
+        self._Aeq_ss = np.c_[np.eye(n) - system.A, -system.B]
+        reg = 1e-9 * np.eye(n + m)
+        H_exact = np.zeros((n + m, n + m))
+        H_exact[n:, n:] = 2 * Rs
+        H_closest = np.zeros((n + m, n + m))
+        H_closest[:n, :n] = 2 * self.C.T @ self.Qs @ self.C
+        H_closest[n:, n:] = 2e-6 * Rs
+        self._problems = {
+            True: (H_exact + reg, np.vstack([self._Aeq_ss, np.c_[self.C, np.zeros((p, m))]])),
+            False: (H_closest + reg, self._Aeq_ss)}
+        self._models: dict = {}
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_models"] = {}  # DAQP workspaces are rebuilt where the object lands
+        return state
+
+    def _solve(self, exact: bool, f, beq):
+        import daqp
+
+        H, Aeq = self._problems[exact]
+        up = np.concatenate([self._bin, beq])
+        lo = np.concatenate([np.full(len(self._bin), -1e30), beq])
+        model = self._models.get(exact)
+        if model is None:
+            A = np.ascontiguousarray(np.vstack([self._Ain, Aeq]))
+            sense = np.concatenate([np.zeros(len(self._bin), np.int32),
+                                    np.full(len(beq), 5, np.int32)])
+            model = daqp.Model()
+            flag, _ = model.setup(np.ascontiguousarray(H), np.ascontiguousarray(f, dtype=float), A,
+                                  up, lo, sense)
+            if flag < 0:
+                return None
+            model.settings = {"primal_tol": self.tol.lp}
+            self._models[exact] = model
+        else:
+            model.update(f=np.ascontiguousarray(f, dtype=float), bupper=up, blower=lo)
+        z, _, flag, _ = model.solve()
+        if flag != 1:
+            return None
+        z = np.asarray(z, float)
+        # each row judged on its unit-normalized scale against its own bound of the policy
+        for M, rhs, r in ((self._Ain, self._bin, self._Ain @ z - self._bin),
+                          (Aeq, beq, np.abs(Aeq @ z - beq))):
+            if len(rhs) and not np.all(r <= self.tol.bound(rhs) * np.maximum(
+                    np.linalg.norm(M, axis=1), 1e-300)):
+                return None
+        return z
+
+    def __call__(self, r, d=None):
+        """``(x_s, u_s, exact)``; ``exact`` is False for the closest-admissible fallback.
+
+        Raises :class:`NoAdmissibleTarget` when no steady state satisfies the constraints.
+        """
+        n, m = self.system.n, self.system.m
+        r = np.atleast_1d(np.asarray(r, float))
+        d = np.zeros(m) if d is None else np.atleast_1d(np.asarray(d, float))
+        if r.shape != (len(self.C),) or d.shape != (m,):
+            raise DimensionError(f"reference has {r.size} entries (C has {len(self.C)} rows), "
+                                 f"disturbance {d.size} (the system has m = {m} inputs)")
+        beq_ss = self.system.B @ d
+        z = self._solve(True, np.zeros(n + m), np.r_[beq_ss, r])
+        if z is not None:
+            return z[:n], z[n:], True
+        z = self._solve(False, np.r_[-2 * self.C.T @ self.Qs @ r, np.zeros(m)], beq_ss)
+        if z is not None:
+            return z[:n], z[n:], False
+        raise NoAdmissibleTarget("no steady state satisfies the constraints"
+                                 + (f" with disturbance {np.array2string(d, precision=6)}"
+                                    if np.any(d) else ""))
+
+
 def steady_state_target(system: LinearSystem, C, r, d=None, Rs=None, Qs=None):
     """Target ``(x_s, u_s)`` for output reference ``r`` (and input disturbance ``d``).
 
-    First the minimum-norm input problem ``min u_s'R_s u_s`` s.t. ``(I - A) x_s - B u_s = B d``,
-    ``C x_s = r``, ``x_s ∈ X``, ``u_s ∈ U``. If it is infeasible, the closest admissible
-    steady state ``min (C x_s - r)'Q_s (C x_s - r)`` s.t. the same without ``C x_s = r``.
+    The problems of :class:`SteadyStateTarget` (first the minimum-norm input target with
+    ``C x_s = r``, else the closest admissible steady state), set up and solved once.
     Returns ``(x_s, u_s, exact)``; ``exact`` is False for the closest-admissible fallback.
-    Both problems are solved by :func:`controllers.qp.solve_dense_qp` and verified.
+    Raises :class:`NoAdmissibleTarget` when no steady state satisfies the constraints. A
+    design that asks for many targets keeps one :class:`SteadyStateTarget` (as
+    :class:`TrackingMPC` does).
     """
-    n, m = system.n, system.m
-    C = np.atleast_2d(np.asarray(C, float))
-    r = np.atleast_1d(np.asarray(r, float))
-    d = np.zeros(m) if d is None else np.atleast_1d(np.asarray(d, float))
-    Rs = np.eye(m) if Rs is None else np.atleast_2d(Rs)
-    Qs = np.eye(len(r)) if Qs is None else np.atleast_2d(Qs)
-    HX, hX = system.X.A, system.X.b
-    HU, hU = system.U.A, system.U.b
-    Ain = np.vstack([np.c_[HX, np.zeros((len(hX), m))], np.c_[np.zeros((len(hU), n)), HU]])
-    bin_ = np.r_[hX, hU]
-    Aeq_ss = np.c_[np.eye(n) - system.A, -system.B]
-    beq_ss = system.B @ d
-    reg = 1e-9 * np.eye(n + m)
-    for exact in (True, False):
-        if exact:
-            Aeq = np.vstack([Aeq_ss, np.c_[C, np.zeros((len(r), m))]])
-            beq = np.r_[beq_ss, r]
-            H = np.zeros((n + m, n + m))
-            H[n:, n:] = 2 * Rs
-            f = np.zeros(n + m)
-        else:
-            Aeq, beq = Aeq_ss, beq_ss
-            H = np.zeros((n + m, n + m))
-            H[:n, :n] = 2 * C.T @ Qs @ C
-            H[n:, n:] = 2e-6 * Rs
-            f = np.r_[-2 * C.T @ Qs @ r, np.zeros(m)]
-        z = solve_dense_qp(H + reg, f, Ain, bin_, Aeq, beq)
-        if z is not None:
-            return z[:n], z[n:], exact
-    raise NoAdmissibleTarget("no steady state satisfies the constraints"
-                             + (f" with disturbance {np.array2string(d, precision=6)}" if np.any(d) else ""))
+    return SteadyStateTarget(system, C, Rs, Qs)(r, d)
 
 
 class TrackingMPC:
@@ -273,9 +354,12 @@ class TrackingMPC:
         self.system = system
         self.C = np.eye(system.n)[[output]]
         self.name = self.mpc.name
+        self._target = SteadyStateTarget(system, self.C)
 
     def target(self, r, d=None):
-        return steady_state_target(self.system, self.C, [r], d)
+        """``(x_s, u_s, exact)`` for output reference ``r`` (input disturbance ``d``):
+        :class:`SteadyStateTarget`, set up once per controller."""
+        return self._target([r], d)
 
     def stage_cost(self, x, u, reference=None) -> float:
         """Deviation stage cost ``(x - x_s)'Q(x - x_s) + (u - u_s)'R(u - u_s)``."""
