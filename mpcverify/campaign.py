@@ -46,7 +46,8 @@ counts do not depend on how the start states are chunked; for a given ``chunk_si
 numbers are bit-identical wherever the chunks run (in process, a local pool, a dask cluster
 with ``scheduler=``), whatever the number of BLAS threads: the per-row products are row-wise
 ``einsum`` loops, not BLAS calls. (Across *different* chunk sizes the last digits of optimal
-values may differ: DAQP warm-starts each solve from the previous one's active set.)
+values may differ for a controller whose solver warm-starts each solve from the previous
+one.)
 Every failure is a counterexample
 ``{initial_state, step, state, quantity, value}`` replayable with :func:`replay`.
 """
@@ -305,32 +306,44 @@ def _run_batch(ctrl, solve_many, step_many, spec: CampaignSpec, X0: np.ndarray):
             judged_now = np.array([r.feasible for r in nxt], bool) & np.isfinite(V)
             if judged_now.any():
                 ell = _stage_costs(ctrl, xa, ua, ref)
-                for j in np.flatnonzero(judged_now).tolist():
-                    i = int(idx[j])
+                # elementwise over the judged rows: the same IEEE operations, row by row, as
+                # one scalar expression per row
+                J = np.flatnonzero(judged_now)
+                I = idx[J]
+                Vj, Vnj, ellj = V[J], Vn[J], ell[J]
+                dec = Vnj - Vj + ellj
+                vpeak[I] = np.maximum(vpeak[I], np.abs(Vj))
+                vp = vpeak[I]
+                # optimal values carry rounding errors of the size of the terms summed into
+                # them, which is the trajectory's value scale, not the (tiny) value near the
+                # target: the scale includes the largest |V| along the trajectory
+                scale = np.abs(Vj) + np.abs(Vnj) + np.abs(ellj) + vp
+                vscale = np.abs(Vj) + np.abs(Vnj) + vp
+                pd = Vnj - Vj
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    rel = np.where(scale > 0, -dec / scale, 0.0)
+                    vrel = np.where(vscale > 0, -pd / vscale, 0.0)
+                for key, r in (("lyapunov_decrease", rel), ("value_decrease", vrel)):
+                    r = r[~np.isnan(r)]
+                    if len(r):
+                        worst[key] = min(worst[key], float(r.min()))
+                bad_l = dec > dec_tol * scale
+                bad_v = pd > dec_tol * vscale
+                for i in I.tolist():
                     judged[i].update(("lyapunov_decrease", "value_decrease"))
-                    dec = Vn[j] - V[j] + ell[j]
-                    vpeak[i] = max(vpeak[i], abs(V[j]))
-                    # optimal values carry rounding errors of the size of the terms summed
-                    # into them, which is the trajectory's value scale, not the (tiny) value
-                    # near the target: the scale includes the largest |V| along the trajectory
-                    scale = abs(V[j]) + abs(Vn[j]) + abs(ell[j]) + vpeak[i]
-                    rel = -dec / scale if scale > 0 else 0.0
-                    worst["lyapunov_decrease"] = min(worst["lyapunov_decrease"], rel)
-                    if dec > dec_tol * scale:
+                for t in np.flatnonzero(bad_l | bad_v).tolist():
+                    i, j = int(I[t]), int(J[t])
+                    if bad_l[t]:
                         record(i, "lyapunov_decrease", step=step, state=xa[j].copy(),
                                input=ua[j].copy(), quantity="V(x+) - V(x) + l(x,u)",
-                               value=float(dec), V=float(V[j]), V_next=float(Vn[j]),
-                               stage_cost=float(ell[j]), scale=float(scale),
-                               V_peak=float(vpeak[i]))
-                    vscale = abs(V[j]) + abs(Vn[j]) + vpeak[i]
-                    pd = Vn[j] - V[j]
-                    worst["value_decrease"] = min(worst["value_decrease"],
-                                                  -pd / vscale if vscale > 0 else 0.0)
-                    if pd > dec_tol * vscale:
+                               value=float(dec[t]), V=float(Vj[t]), V_next=float(Vnj[t]),
+                               stage_cost=float(ellj[t]), scale=float(scale[t]),
+                               V_peak=float(vp[t]))
+                    if bad_v[t]:
                         record(i, "value_decrease", step=step, state=xa[j].copy(),
-                               input=ua[j].copy(), quantity="V(x+) - V(x)", value=float(pd),
-                               V=float(V[j]), V_next=float(Vn[j]), scale=float(vscale),
-                               V_peak=float(vpeak[i]))
+                               input=ua[j].copy(), quantity="V(x+) - V(x)", value=float(pd[t]),
+                               V=float(Vj[t]), V_next=float(Vnj[t]), scale=float(vscale[t]),
+                               V_peak=float(vp[t]))
         x[idx] = x_next
         for j, i in enumerate(idx.tolist()):
             res[i] = nxt[j]
