@@ -47,6 +47,7 @@ from .simulation import (
     nonlinear_plant,
     product_samples,
     quad_constraint_sets,
+    quad_state_bounds,
     regulator_controllers,
 )
 
@@ -158,9 +159,16 @@ def _robust_controller(design):
     return design.controller(Quadcopter())
 
 
-def _sampling_box(design, scale: float, box: dict | None):
-    """Lower and upper 12-state bounds: the region's bounded coordinates (times ``scale``)
-    and :data:`ROBUST_SAMPLING_BOX` for the free ones."""
+def robust_sampling_box(design, scale: float = 1.0, box: dict | None = None):
+    """``(lower, upper)`` 12-state bounds of the robust design's sampling box: the region's
+    bounded coordinates (rad/s, rad; times ``scale``) and :data:`ROBUST_SAMPLING_BOX` (or
+    ``box``'s entries) for the free ones (m/s, m, rad)."""
+    unknown = set(box or {}) - set(ROBUST_SAMPLING_BOX)
+    if unknown:
+        raise InvalidInputError(f"unknown sampling-box keys {sorted(unknown)} (expected "
+                                f"{sorted(ROBUST_SAMPLING_BOX)})")
+    if not scale > 0:
+        raise InvalidInputError(f"the sampling box needs a scale > 0, got {scale}")
     box = {**ROBUST_SAMPLING_BOX, **(box or {})}
     hi = np.zeros(12)
     hi[6:9], hi[9:12], hi[5] = box["velocity"], box["position"], box["yaw"]
@@ -178,18 +186,28 @@ def robust_start_states(design, n: int, seed: int = 0, *, region: str = "certifi
     ``certified``: uniform on the certified region — every subsystem part feasible for its
     robust MPC, where the design's certificate guarantees recursive feasibility and the
     constraints on the nonlinear plant — intersected with the box of the region's bounds and
-    :data:`ROBUST_SAMPLING_BOX` (rejection sampling per subsystem: each part uniform on its
-    feasible set ∩ box, so the product is uniform). ``larger``: uniform on the box with the
-    region's bounds times ``scale``, feasible or not: there the certificate says nothing, and
-    failures are findings. Raises :class:`InvalidInputError` when fewer than ``n`` feasible
-    parts turn up in ``max_rounds`` rounds of ``n`` candidates.
+    :data:`ROBUST_SAMPLING_BOX` (:func:`robust_sampling_box`; rejection sampling per
+    subsystem: each part uniform on its feasible set ∩ box, so the product is uniform).
+
+    ``larger``: uniform on that box with every half-width times ``scale`` (rates, velocities,
+    positions, heading), within the plant's own state constraints (the tilt limit,
+    :func:`~controllers.simulation.quad_state_bounds`), feasible or not. The certificate
+    covers exactly the start states from which all four robust MPCs are feasible; about the
+    others it says nothing, and a campaign counts them as initial infeasibility (the region
+    the robust design gives up: a finding, not a contradiction).
+
+    Raises :class:`InvalidInputError` when fewer than ``n`` feasible parts turn up in
+    ``max_rounds`` rounds of ``n`` candidates.
     """
     if region not in REGIONS_ROBUST:
         raise InvalidInputError(f"unknown start region {region!r} (expected one of {REGIONS_ROBUST})")
-    lo, hi = _sampling_box(design, scale if region == "larger" else 1.0, box)
+    lo, hi = robust_sampling_box(design, 1.0, box)
     rng = np.random.default_rng(seed)
     if region == "larger":
-        return rng.uniform(lo, hi, (int(n), 12))
+        if not scale > 1.0:
+            raise InvalidInputError(f"the larger region needs a scale > 1, got {scale}")
+        x_lo, x_hi = quad_state_bounds()
+        return rng.uniform(np.maximum(scale * lo, x_lo), np.minimum(scale * hi, x_hi), (int(n), 12))
     ctrl = _robust_controller(design)
     X0 = np.zeros((int(n), 12))
     for s in SUBSYSTEMS:

@@ -358,16 +358,23 @@ def product_samples(sets: dict, n: int, seed: int = 0) -> np.ndarray:
     return X
 
 
-def quad_constraint_sets(quad: Quadcopter | None = None):
-    """``X``: the subsystems' state bounds (|roll|, |pitch| <= 0.035 rad) on the 12-state;
-    ``U``: rotor commands in [u_min, u_max]."""
-    from polyset import Polytope
-
-    quad = quad or Quadcopter()
+def quad_state_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)``: the subsystems' state bounds on the 12-state (rad; ``±inf`` where
+    a state is unconstrained), exactly as the subsystems state them."""
     lo, hi = np.full(12, -np.inf), np.full(12, np.inf)
     for s in SUBSYSTEMS:
         for j, (a, b) in s.state_bounds.items():
             lo[s.states[j]], hi[s.states[j]] = a, b
+    return lo, hi
+
+
+def quad_constraint_sets(quad: Quadcopter | None = None):
+    """``X``: the subsystems' state bounds (|roll|, |pitch| <= 0.035 rad) on the 12-state
+    (:func:`quad_state_bounds`); ``U``: rotor commands in [u_min, u_max]."""
+    from polyset import Polytope
+
+    quad = quad or Quadcopter()
+    lo, hi = quad_state_bounds()
     return (Polytope.from_box(lo, hi),
             Polytope.from_box(np.full(4, quad.p.u_min), np.full(4, quad.p.u_max)))
 

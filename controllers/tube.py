@@ -50,7 +50,7 @@ from .mismatch import (
     rotor_range,
     subsystem_disturbance,
 )
-from .mpc import checked_state, prediction_matrices
+from .mpc import checked_state, checked_states, prediction_matrices
 from .qp import CondensedQP
 from .quadcopter import SUBSYSTEMS, Quadcopter
 from .simulation import MergedController
@@ -146,12 +146,28 @@ class TighteningMPC:
         return self._result(xd, c, status, dt)
 
     def solve_many(self, X, reference=None) -> list[ControlResult]:
-        """:meth:`solve` for every row of ``X`` (one batch on the same DAQP workspace)."""
-        X = np.atleast_2d(np.asarray(X, float))
-        Xd = np.array([self._state(x, reference) for x in X]).reshape(len(X), -1)
+        """:meth:`solve` for every row of ``X`` (one batch on the same DAQP workspace,
+        :meth:`controllers.qp.CondensedQP.solve_many`; predictions, inputs and values
+        row-wise with ``einsum``, so a row's numbers do not depend on the batch)."""
+        X = checked_states(X, self.system.n)
+        # x − r e_output (``_state`` checks that a reference may be tracked by shifting)
+        Xd = X if reference is None else X + self._state(np.zeros(self.system.n), reference)
         C, _, statuses, dt = self._qp.solve_many(Xd, np.einsum("ij,kj->ki", self._F, Xd))
+        ok = ~np.isnan(C).any(axis=1)
+        Cz = np.where(ok[:, None], C, 0.0)
+        U = np.einsum("ij,kj->ki", self._Mx, Xd) + np.einsum("ij,kj->ki", self._Mc, Cz)
+        Xp = np.einsum("ij,kj->ki", self._Phi, Xd) + np.einsum("ij,kj->ki", self._Gam, Cz)
+        # the cost block by block (Qbar = diag(Q, …, Q, P), Rbar = diag(R, …, R)): (N+1) n²
+        # per row, not ((N+1) n)²
+        m, N, n, d = self.system.m, self.N, self.system.n, self.design
+        Xs, Us = Xp.reshape(len(X), N + 1, n), U.reshape(len(X), N, m)
+        values = (np.einsum("kti,ij,ktj->k", Xs[:, :N], d.Q, Xs[:, :N])
+                  + np.einsum("ki,ij,kj->k", Xs[:, N], d.P, Xs[:, N])
+                  + np.einsum("kti,ij,ktj->k", Us, d.R, Us))
         each = dt / max(1, len(X))
-        return [self._result(Xd[i], None if np.isnan(C[i]).any() else C[i], statuses[i], each)
+        return [ControlResult(U[i, :m].copy(), True, "optimal", float(values[i]),
+                              Xp[i].reshape(N + 1, -1), U[i].reshape(N, m), each, {"c": C[i]})
+                if ok[i] else ControlResult(None, False, statuses[i], solve_time=each)
                 for i in range(len(X))]
 
 
