@@ -23,7 +23,7 @@ from .sections.layout import named_vector, num
 
 STATE_KEYS = {"x", "x0", "state", "initial_state", "x_next", "x_s", "x_hat"}
 INPUT_KEYS = {"u", "input", "u_s"}
-CAMPAIGN_PREFIXES = ("campaign.", "nonlinear_campaign.")
+CAMPAIGN_PREFIXES = ("campaign.", "nonlinear_campaign.", "robust_campaign.")
 SYMBOL = {"pass": "✓", "fail": "✗", "inconclusive": "?"}
 
 
@@ -99,8 +99,9 @@ class Finding:
         return min(finite, key=lambda e: e.check.margin) if finite else fails[0]
 
     def title(self) -> str:
-        if self.family in ("campaign", "nonlinear_campaign"):
-            where = "linear model" if self.family == "campaign" else "nonlinear plant"
+        if self.family in ("campaign", "nonlinear_campaign", "robust_campaign"):
+            where = {"campaign": "linear model", "nonlinear_campaign": "nonlinear plant",
+                     "robust_campaign": "nonlinear plant, robust design"}[self.family]
             return f"closed-loop campaign ({where})"
         ex = explanation(self.family)
         return ex.title if ex else self.entries[0].check.details.get("statement", self.family)

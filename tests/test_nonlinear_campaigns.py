@@ -279,3 +279,22 @@ def test_robust_design_in_its_certified_region_has_no_failure_on_the_nonlinear_p
         assert res.failures[c] == 0, (c, res.counterexamples[:1])
     with pytest.raises(InvalidInputError):
         robust_start_states(design, 3, region="anywhere")
+
+
+def test_offset_free_campaign_is_identical_on_a_dask_cluster_and_in_one_process():
+    """The stateful lockstep campaign (one observer per trajectory) under the rotor bias."""
+    from dask.distributed import Client, LocalCluster
+
+    t = builtin_tunings()
+    X0 = start_states(start_region(TUNING, "terminal", "textbook"), 8, seed=6)
+    spec = merged_campaign_spec(TUNING, "textbook", steps=10, bias=np.full(4, -0.1),
+                                check_lyapunov=False,
+                                make_controller=partial(merged_offset_free, t["regulator"],
+                                                        t["tracking"]))
+    local = run_campaign(spec, X0, chunk_size=4)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        dist = run_campaign(spec, X0, chunk_size=4, scheduler=client)
+    assert dist.failures == local.failures and dist.steps == local.steps
+    assert dist.worst_margins == local.worst_margins
+    assert dist.counterexamples == local.counterexamples

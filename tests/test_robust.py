@@ -285,3 +285,77 @@ def test_solve_many_equals_solve_row_by_row(design):
         if one.feasible:
             np.testing.assert_allclose(one.u, r.u, atol=1e-12)
     assert not many[0].feasible
+
+
+def test_solve_many_with_a_reference_equals_solve_shifted(design):
+    """The batched robust MPC tracks a set point by the same shift as ``solve``."""
+    ctrl = TighteningMPC(design.designs["x"], output=3)
+    rng = np.random.default_rng(11)
+    X = rng.uniform(-1, 1, (10, 4)) * np.array([0.05, 0.01, 0.2, 0.5]) + np.array([0, 0, 0, 1.5])
+    for x, r in zip(X, ctrl.solve_many(X, reference=1.5)):
+        one = ctrl.solve(x, reference=1.5)
+        assert one.feasible == r.feasible
+        if one.feasible:
+            np.testing.assert_allclose(r.u, one.u, atol=1e-12)
+            assert r.value == pytest.approx(one.value, rel=1e-9, abs=1e-14)
+
+
+def test_robust_campaign_is_identical_on_a_dask_cluster_and_in_one_process(design):
+    """Both regions of the report's robust campaigns: the same counts, margins and
+    counterexamples from a dask LocalCluster as from one process (same chunks)."""
+    from dask.distributed import Client, LocalCluster
+
+    from controllers.nonlinear_campaigns import robust_campaign
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        for region in ("certified", "larger"):
+            local = robust_campaign(design, 10, region=region, steps=8, seed=2, chunk_size=5)
+            dist = robust_campaign(design, 10, region=region, steps=8, seed=2, chunk_size=5,
+                                   scheduler=client)
+            assert dist.failures == local.failures
+            assert dist.worst_margins == local.worst_margins
+            assert dist.counterexamples == local.counterexamples
+            if region == "larger":   # the larger region does reach failures to compare
+                assert sum(local.failures.values()) > 0
+
+
+def test_report_section_shows_both_regions_the_nominal_counterexample_and_the_price():
+    """The robust-design section (quick, 12 start states per region): a campaign from the
+    certified region without a failure of what the certificate claims, one from the larger
+    region labelled as such, the nominal merged design's counterexample as a replayable
+    record that names the failing subsystem and the constraint at its limit, and the price
+    side by side (reach, feasible share of the same box, settling)."""
+    from reports.analysis import run_analysis
+    from reports.config import load_config
+    from reports.sections.quad_robust import CERTIFIED_CRITERIA
+
+    res = run_analysis(load_config(), quick=True, sections=["nonlinear_campaigns", "robust_design"],
+                       samples=12, log=lambda m: None)
+    sec = res.section("robust_design")
+    cert, larger = sec.campaigns["certified"], sec.campaigns["larger"]
+    assert cert.trajectories == larger.trajectories == 12
+    assert cert.settings["start_region"] == "certified" and larger.settings["start_region"] == "larger"
+    assert all(cert.failures[c] == 0 for c in CERTIFIED_CRITERIA)
+    cases = {e.case for e in sec.entries if e.assumption.startswith("robust_campaign.")}
+    assert cases == {None, "larger_region"}
+    f = sec.nominal_failure
+    assert f is not None and f["step"] >= 1 and len(f["initial_state"]) == 12
+    assert f["infeasible_subsystems"] or f["failure"].startswith("the state")
+    c = f["closest_constraint"]
+    assert c["state"] in ("α", "β") and c["unit"] == "rad" and abs(c["limit"]) == 0.035
+    # replay: the merged regulators from the recorded start state fail at the recorded step
+    from controllers.quadcopter import Quadcopter
+    from controllers.simulation import MergedController, regulator_controllers
+    from reports.quadcopter_config import builtin_tunings
+    from reports.sections.quad_robust import _fly
+
+    quad = Quadcopter()
+    ctrl = MergedController(quad, regulator_controllers(quad, "textbook", builtin_tunings()["regulator"]))
+    traj, lost = _fly(ctrl, quad, f["initial_state"], f["step"] + 1)
+    assert lost == f["step"] or abs(traj[f["step"], [3, 4]]).max() > 0.035
+    for p in sec.price:
+        assert p["reach_robust"] > 0 and p["reach_nominal"] > 0
+        assert 0 <= p["feasible_robust"] <= p["candidates"] and p["feasible_nominal"] <= p["candidates"]
+    data = sec.data()
+    assert set(data["campaigns"]) == {"certified", "larger"} and data["nominal_counterexample"] == f
