@@ -6,7 +6,8 @@ Prints
    the adaptive :meth:`Quadcopter.step` (RK45, rtol 1e-8) against ``solve_ivp`` DOP853 with
    ``rtol=1e-10, atol=1e-12``, over one sampling interval, from wide states;
 2. plant throughput (trajectory-steps/s): ``step_many`` on a chunk of 250 vs ``step``;
-3. campaign throughput (trajectories x 50 steps per second) of the merged textbook
+3. the QP layer's unconstrained shortcut on and off (CPU time, 1 process, same failures);
+4. campaign throughput (trajectories x 50 steps per second) of the merged textbook
    regulators on the nonlinear plant: one-at-a-time ``solve`` + ``solve_ivp`` (the path the
    campaigns took before), lockstep ``solve_many`` + ``step_many`` on 1 and 2 processes, and
    the time a campaign of ``n`` trajectories takes on 2 processes.
@@ -129,10 +130,36 @@ def campaign_throughput(n, steps=50):
     print(f"old and new paths agree on the failures of the first {m} trajectories: {same}")
 
 
+def qp_shortcut(n, steps=50):
+    """CPU time of the lockstep campaign with and without the unconstrained shortcut of
+    :meth:`controllers.qp.CondensedQP.solve_many` (same run, 1 process), and whether the two
+    give the same failures."""
+    from controllers.qp import CondensedQP
+
+    X0 = start_states(start_region(TUNING, "terminal", "textbook"), n, seed=0)
+    spec = merged_campaign_spec(TUNING, "textbook", steps=steps)
+    rows, results = [], {}
+    for label, on in (("every QP through DAQP", False), ("unconstrained shortcut first", True)):
+        CondensedQP.unconstrained_first = on
+        try:
+            t0 = time.process_time()
+            results[on] = run_campaign(spec, X0, chunk_size=250)
+            rows.append((label, n, time.process_time() - t0))
+        finally:
+            CondensedQP.unconstrained_first = True
+    print(f"QP layer: merged textbook regulators, {n} trajectories x {steps} steps, 1 process, "
+          "CPU time")
+    table([(label, k, f"{dt:.1f}", f"{rows[0][2] / dt:.1f}x") for label, k, dt in rows],
+          ["path", "trajectories", "CPU s", "vs DAQP only"])
+    print(f"same failures with and without the shortcut: "
+          f"{results[True].failures == results[False].failures}\n")
+
+
 def main(n: int = 2000):
     quad = Quadcopter()
     integration_error(quad)
     plant_throughput(quad)
+    qp_shortcut(min(n, 1000))
     campaign_throughput(n)
 
 

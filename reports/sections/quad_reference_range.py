@@ -14,12 +14,16 @@ from .campaigns import CAMPAIGN_EXPLANATIONS, campaign_table, make_linear_plant
 from .layout import esc, num
 
 
-def make_tracking(name, Q, R, N):
+def make_tracking(name, Q, R, N, Xf=None):
+    """The tracking MPC of subsystem ``name``; ``Xf``: its terminal set when already computed
+    (the LQR maximal invariant set the controller would compute itself), so the campaigns'
+    workers do not compute it again for every chunk."""
     from controllers.mpc import TrackingMPC
     from controllers.quadcopter import SUBSYSTEMS, Quadcopter
 
     sub = next(s for s in SUBSYSTEMS if s.name == name)
-    return TrackingMPC(Quadcopter().subsystem(name), Q, R, N, output=sub.output)
+    return TrackingMPC(Quadcopter().subsystem(name), Q, R, N, output=sub.output,
+                       **({} if Xf is None else {"terminal_set": Xf}))
 
 
 @register
@@ -69,7 +73,7 @@ class ReferenceRange(Section):
                              design="tracking", case=case, names=names, units=units,
                              reference=float(r), target_exact=exact)
                 X0 = initial_states(mpc.Xf.translate(xs), n, seed=ctx.seed)
-                spec_c = CampaignSpec(partial(make_tracking, sub.name, Q, R, N),
+                spec_c = CampaignSpec(partial(make_tracking, sub.name, Q, R, N, mpc.Xf),
                                       partial(make_linear_plant, ctrl.system), ctrl.system.X,
                                       ctrl.system.U, steps=qc.range_steps, target=(xs, us),
                                       reference=float(r), name=f"{sub.name}/tracking {case}")
