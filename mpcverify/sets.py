@@ -638,6 +638,11 @@ def template_directions(A_cl, n_facets: int) -> np.ndarray:
     return np.array(rows[:max(n_facets, 2 * n)])
 
 
+# rpi_outer closes its iteration by a scaling once that scaling is at most 1 + this (the
+# set then grows by at most 0.1 %), or at the last round whatever it is.
+_CLOSING_SCALE = 1e-3
+
+
 def rpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_facets: int = 200,
               directions=None, max_s: int = 1000, max_iter: int = 200,
               tol: Tolerance | None = None, name: str = "RPI_outer") -> SetResult:
@@ -656,6 +661,11 @@ def rpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_facets: int = 200,
     far the invariance iteration moved the facets beyond ``F(α, s)``; so
     ``h_Ω(d_j) <= h_F∞(d_j) + ε ||d_j||_1 + template_gap`` in every template direction),
     ``invariance_margin = min_j (h_j - h_Ω(A_cl' d_j) - h_W(d_j))`` (``>= -tol``: RPI).
+    The iteration of step 3 converges only asymptotically, so each round also tries to close
+    it by one scaling: ``h_Ω(A_cl' d)`` is homogeneous in ``h``, so with the residual
+    ``r = (h_Ω(A_cl' D) + h_W(D) - h)^+ < h_W(D)``, ``λ = max_j h_W(d_j) / (h_W(d_j) - r_j)``
+    makes ``λ h`` satisfy the invariance condition, which is then checked with its own LPs
+    (``details["closing_scale"]`` is ``λ``, 1 if not needed).
     ``converged=False`` (with the last ``Ω``, an outer set whose invariance is not proven)
     if ``max_iter`` rounds do not close.
     """
@@ -683,13 +693,29 @@ def rpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_facets: int = 200,
     open_rows = np.flatnonzero(~matched)
     lps = 0
     margin = -np.inf
-    for it in range(1, max_iter + 1):
+    def image_support(h):
+        """``h_Ω(A_cl' d_j)`` for ``Ω = {D x <= h}``: a row of Ω or a certified LP each."""
+        nonlocal lps
         vals = np.where(scale == 0, 0.0, scale * h[succ])
         if len(open_rows):
             v, _, count = support_points(D, h, DA[open_rows], tol, unit_rows=True)
             lps += count
             vals[open_rows] = v
-        g = vals + hW
+        return vals
+
+    scaled = 1.0
+    for it in range(1, max_iter + 1):
+        g = image_support(h) + hW
+        if not np.all(g <= h + tol.bound(h)):
+            # Close the iteration by one scaling: h_Ω(A' d) is homogeneous in h, so with the
+            # residual r = (g - h)^+ < h_W, λ = max_j h_W,j / (h_W,j - r_j) >= 1 gives
+            # λ s + h_W <= λ h (s = g - h_W); re-checked with its own LPs below.
+            r = np.maximum(g - h, 0.0)
+            lam = float(np.max(hW / np.maximum(hW - r, 1e-300))) * (1.0 + 1e-9)
+            if np.all(r < 0.5 * hW) and (lam <= 1.0 + _CLOSING_SCALE or it == max_iter):
+                g_lam = image_support(lam * h) + hW
+                if np.all(g_lam <= lam * h + tol.bound(lam * h)):
+                    h, g, scaled = lam * h, g_lam, lam
         margin = float(np.min(h - g))
         if np.all(g <= h + tol.bound(h)):
             Omega = Polytope(D, h, tol=tol)
@@ -698,7 +724,7 @@ def rpi_outer(A_cl, W: Polytope, eps: float = 1e-2, *, max_facets: int = 200,
                 "template_gap": float(np.max(h - h0)),
                 "relative_template_gap": float(np.max((h - h0) / np.maximum(np.abs(h0), 1e-300))),
                 "invariance_margin": margin,
-                "lp_count": lps, "representation": "template",
+                "lp_count": lps, "representation": "template", "closing_scale": scaled,
                 "statement": "A_cl Ω ⊕ W ⊆ Ω (every row's support bounded by a certified LP "
                              "or by a row of Ω) and Ω ⊇ F(α, s) ⊇ F∞"})
         h = np.maximum(h, g)

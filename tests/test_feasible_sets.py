@@ -178,3 +178,25 @@ def test_mrpi_outer_in_4d_returns_the_template_rpi_set_and_says_so():
     assert F.is_subset_of(O) and res.details["s"] == s_
     with pytest.raises(NumericalError, match="max_facets"):
         mrpi_outer(Acl, W, 1e-3, too_large="raise")
+
+
+def test_rpi_outer_closes_by_one_scaling_where_the_plain_iteration_stalls():
+    """Two masses between walls (unit springs, light damping, a force on each, Ts = 0.1 s),
+    LQR loop, W = 0.1 box: the template iteration h <- max(h, h_Ω(A'D) + h_W(D)) only
+    approaches its fixed point (margin -2e-6 after 200 rounds); one scaling by λ <= 1.001
+    closes it, and the invariance is re-checked by polytope operations."""
+    from scipy.linalg import expm
+
+    L = np.array([[2.0, -1.0], [-1.0, 2.0]])
+    Ac = np.block([[np.zeros((2, 2)), np.eye(2)], [-L, -0.1 * np.eye(2)]])
+    M = expm(np.block([[Ac, np.vstack([np.zeros((2, 2)), np.eye(2)])], [np.zeros((2, 6))]]) * 0.1)
+    A, B = M[:4, :4], M[:4, 4:]
+    K, _ = lqr(A, B, np.eye(4), np.eye(2))
+    Acl = A - B @ K
+    W = Polytope.from_box(-0.1 * np.ones(4), 0.1 * np.ones(4))
+    res = rpi_outer(Acl, W, 1e-3, max_facets=200)
+    assert res.converged and 1.0 < res.details["closing_scale"] <= 1.001 + 1e-9
+    O = res.set
+    assert O.contains(O.affine_map(Acl) + W)
+    F, _, _ = mrpi_zonotope(Acl, W, 1e-3)
+    assert F.is_subset_of(O)
