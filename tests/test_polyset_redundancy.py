@@ -168,3 +168,23 @@ def test_a_near_parallel_copy_is_merged_only_when_nothing_beyond_the_tolerance_i
     assert Q.support(np.array([1.0, 0.0])) == pytest.approx(apex, abs=1e-6)
     assert P.n_constraints == 3
     assert np.min(np.linalg.norm(P.A - np.array(steeper), axis=1)) < 1e-12
+
+
+def test_constraint_generation_decides_redundancy_like_the_lp_over_all_rows(monkeypatch):
+    """A 6-D set with 520 rows (many redundant): the working-set LPs (used above 400 rows)
+    keep exactly the rows the LP over all rows keeps."""
+    import polyset.redundancy as red
+
+    rng = np.random.default_rng(3)
+    N = rng.normal(size=(520, 6))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    b = rng.uniform(0.8, 1.6, size=520)
+    calls = []
+    real = red._lp_redundancy_working
+    monkeypatch.setattr(red, "_lp_redundancy_working", lambda *a: calls.append(1) or real(*a))
+    A1, b1, _, _ = red.minimal_hrep(N, b)
+    assert len(calls) > 100
+    assert 50 < len(b1) < 500  # both kinds of rows are there
+    monkeypatch.setattr(red, "_WORKING_MIN_ROWS", 10**9)
+    A2, b2, _, _ = red.minimal_hrep(N, b)
+    assert len(b1) == len(b2) and np.allclose(A1, A2) and np.allclose(b1, b2)
