@@ -1,7 +1,7 @@
 """Feasible sets K_N, O∞ and mRPI sets against the peers, step by step, in one run.
 
-Run: python bench/bench_sets.py [--kn N] [--budget SECONDS] [--oinf-max-n N] [--only kn,oinf,mrpi]
-(peers: pip install polytope cvxopt; pip install --no-deps pypoman ampyc)
+Run: PYTHONPATH=. python bench/bench_sets.py [--kn N] [--budget S] [--cap S] [--ns 2,4,...]
+[--only kn,oinf,mrpi]  (peers: pip install polytope cvxopt; pip install --no-deps pypoman ampyc)
 
 * **K_N of the quadcopter x-subsystem** (seed tuning Q = diag(0,0,0,1), R = 50 and Q = I,
   R = 1; target O∞ of the LQR loop): per step the facets and seconds of polyset (segment
@@ -11,14 +11,20 @@ Run: python bench/bench_sets.py [--kn N] [--budget SECONDS] [--oinf-max-n N] [--
   python-polytope's projection of the lifted set and of pypoman's cdd projection. A peer
   stops at its first failure or when a step takes longer than the budget; where it stops is
   printed.
-* **O∞ of a spring-mass chain against n** (n/2 unit masses, unit springs, one force per
-  mass, LQR Q = I, R = I, |x_i| <= 4, |u_j| <= 0.5): polyset against Gilbert-Tan loops on
-  pypoman's LP, python-polytope (stopping when ``P <= new``: the new iterate is P intersected
-  with more rows, so ``new <= P`` always holds and tests nothing) and ampyc's ``compute_mpi``.
+* **O∞ of a spring-mass chain against n = 2 … 40** (n/2 unit masses, unit springs, one force
+  per mass, LQR Q = I, R = I, |x_i| <= 4, |u_j| <= 0.5): polyset against Gilbert-Tan loops
+  on pypoman's LP, python-polytope (stopping when ``P <= new``: the new iterate is P
+  intersected with more rows, so ``new <= P`` always holds and tests nothing), cddlib's and
+  Qhull's redundancy removal, and ampyc's ``compute_mpi``.
 * **mRPI against n** (the same chains' closed loops, W = [-0.1, 0.1]^n, ε = 1e-3):
-  polyset's Raković zonotope and its RPI template polytope (200 facets) against a Qhull loop
-  over the summed vertices of A^i W and ampyc's ``eps_min_RPI`` (the same Algorithm 1).
+  polyset's Raković zonotope, its RPI template polytope (200 facets) and ``mrpi_outer``
+  against Qhull and cdd loops over the summed vertices of A^i W and ampyc's ``eps_min_RPI``
+  (the same Algorithm 1). pypoman and python-polytope have no mRPI routine.
 
+Every O∞/mRPI computation (ours too) runs in a forked child with a wall-clock cap and a
+3 GB memory limit (``common.run_capped``): a peer that exceeds its cap is reported as
+"> cap s" and not run at larger n, so the whole run is bounded. Times are CPU seconds in
+the child.
 Every peer's set is compared with ours by support functions (our facet normals and 64
 random directions, relative to the set's size) before a difference is printed: "same" means
 within 1e-6, otherwise the largest relative gap and its sign (peer larger/smaller).
@@ -34,12 +40,12 @@ import time
 import warnings
 
 import numpy as np
-from common import table
+from common import run_capped, table
 
 from controllers import Quadcopter
 from mpcverify import LinearSystem, controllable_set, lqr, lqr_terminal_set, max_positive_invariant
-from mpcverify.sets import mrpi_zonotope, pre_set, rpi_outer
-from polyset import Polytope
+from mpcverify.sets import mrpi_outer, mrpi_zonotope, pre_set, rpi_outer
+from polyset import Polytope, Zonotope
 from polyset.support import support_points
 
 DIRS = 64
@@ -257,6 +263,7 @@ def spring_mass(n: int, Ts: float = 0.1):
 
 
 def oinf_pypoman(Acl, H, h, max_iter=500):
+    """Gilbert-Tan on pypoman's LP (cvxopt): one LP per new row, as in ours."""
     from pypoman.lp import solve_lp
 
     R, r = H.copy(), h.copy()
@@ -293,57 +300,148 @@ def oinf_ampyc(Acl, H, h):
     from ampyc.utils import Polytope as AmpycPolytope
     from ampyc.utils.set_computation import compute_mpi
 
-    with contextlib.redirect_stdout(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
         P = compute_mpi(AmpycPolytope(A=H, b=h, lazy=True), Acl, max_iter=500)
     return P.A, P.b
 
 
-OINF_PEERS = {"pypoman LP loop": oinf_pypoman, "python-polytope loop": oinf_python_polytope,
-              "ampyc compute_mpi": oinf_ampyc}
+def oinf_cdd(Acl, H, h, max_iter=500):
+    """Gilbert-Tan with cddlib's redundancy removal (``matrix_canonicalize``) every step;
+    stops when every row of the new step is redundant."""
+    import cdd
+
+    def canonical(R, r):
+        mat = cdd.matrix_from_array(np.c_[r, -R], rep_type=cdd.RepType.INEQUALITY)
+        _, redundant, _ = cdd.matrix_canonicalize(mat)
+        M = np.array(mat.array).reshape(-1, R.shape[1] + 1)
+        return -M[:, 1:], M[:, 0], redundant
+
+    R, r, _ = canonical(H, h)
+    Ak = np.eye(Acl.shape[0])
+    for _ in range(max_iter):
+        Ak = Ak @ Acl
+        S, t = np.vstack([R, H @ Ak]), np.r_[r, h]
+        R2, r2, redundant = canonical(S, t)
+        if set(range(len(r), len(t))) <= set(redundant):
+            return R, r
+        R, r = R2, r2
+    raise RuntimeError("no finite determination")
 
 
-def bench_oinf(max_n: int, budget: float):
+def oinf_qhull(Acl, H, h, max_iter=500):
+    """Gilbert-Tan with Qhull's redundancy removal (the rows that carry a vertex of the
+    halfspace intersection around the origin, interior to every iterate)."""
+    from scipy.spatial import HalfspaceIntersection
+
+    def essential(R, r):
+        hs = HalfspaceIntersection(np.c_[R, -r], np.zeros(R.shape[1]))
+        return np.unique(np.concatenate(hs.dual_facets))
+
+    keep = essential(H, h)
+    R, r = H[keep], h[keep]
+    Ak = np.eye(Acl.shape[0])
+    for _ in range(max_iter):
+        Ak = Ak @ Acl
+        S, t = np.vstack([R, H @ Ak]), np.r_[r, h]
+        keep = essential(S, t)
+        if not np.any(keep >= len(r)):
+            return R, r
+        R, r = S[keep], t[keep]
+    raise RuntimeError("no finite determination")
+
+
+# Wall-clock cap (s) per point; after a cap a peer is not run at larger n.
+OINF_PEERS = {"pypoman LP loop": (oinf_pypoman, 1.0), "python-polytope loop": (oinf_python_polytope, 0.5),
+              "ampyc compute_mpi": (oinf_ampyc, 1.0), "cdd loop": (oinf_cdd, 0.5),
+              "Qhull loop": (oinf_qhull, 0.5)}
+NS = (2, 4, 8, 16, 24, 32, 40)
+
+
+def ours_oinf(Acl, H, h):
+    res = max_positive_invariant(Acl, Polytope(H, h))
+    return res.set.A, res.set.b, res.iterations, res.details.get("lp_count")
+
+
+def compare_h(ours_A, ours_b, peer_A, peer_b, n, seed=0, tol=1e-6) -> str:
+    """:func:`compare` for two H-sets, our facets' supports taken from ``ours_b`` (our rows
+    are facets of a minimal representation, so ``h_ours(a_i) = b_i``), and the peer's facets
+    and random directions by LPs over both."""
+    R = np.random.default_rng(seed).normal(size=(DIRS, n))
+    R /= np.linalg.norm(R, axis=1, keepdims=True)
+    pn = np.linalg.norm(peer_A, axis=1)
+    PA, pb = peer_A[pn > 0] / pn[pn > 0, None], peer_b[pn > 0] / pn[pn > 0]
+    D = np.vstack([R, PA])
+    h_ours = np.r_[ours_b, support_points(ours_A, ours_b, D, unit_rows=True)[0]]
+    h_peer = np.r_[support_points(PA, pb, ours_A, unit_rows=True)[0],
+                   support_points(PA, pb, D, unit_rows=True)[0]]
+    scale = max(1.0, float(np.max(np.abs(h_ours))))
+    gap = (h_peer - h_ours) / scale
+    worst = int(np.argmax(np.abs(gap)))
+    if not np.isfinite(gap[worst]):
+        return "DIFF (unbounded)"
+    return "same" if abs(gap[worst]) <= tol else f"DIFF {gap[worst]:+.1e}"
+
+
+def _cell(status, value, cpu, wall, cap, t_ours=None):
+    if status == "timeout":
+        return f"> {cap:.0f} s"
+    if status != "ok":
+        return f"fails ({value})" if status == "error" else f"crashed ({value})"
+    ratio = f" ({cpu / t_ours:.1f}x)" if t_ours else ""
+    return f"{cpu:.2f}{ratio}"
+
+
+def _warm_imports():
+    """Import the peers once in the parent, so that a forked child's CPU time is the
+    computation's, not the import's."""
+    for module in ("cdd", "pypoman", "pypoman.lp", "polytope", "ampyc.utils",
+                   "ampyc.utils.set_computation", "scipy.spatial"):
+        try:
+            with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                __import__(module)
+        except ImportError:
+            pass
+
+
+def bench_oinf(ns, cap: float):
+    """O∞ of the spring-mass chains: ours and every peer in a capped child process each."""
+    _warm_imports()
     rows = []
-    skip: dict[str, str] = {}
-    for n in [2, 4, 8, 12, 16, 24, 32, 40]:
-        if n > max_n:
-            break
+    stopped: dict[str, str] = {}
+    for n in ns:
         s = spring_mass(n)
         K, _ = lqr(s.A, s.B, np.eye(n), np.eye(s.m))
         Acl = s.A - s.B @ K
         Xk = s.X & s.U.inverse_affine_map(-K)
         H, h = Xk.inequalities(False)
-        t0 = time.perf_counter()
-        try:
-            ours = max_positive_invariant(Acl, Polytope(H, h))
-            t_ours = time.perf_counter() - t0
-            row = [n, ours.set.n_constraints, ours.iterations, f"{t_ours:.3f}"]
-        except Exception as err:  # noqa: BLE001
-            rows.append([n, "-", "-", f"fails ({type(err).__name__})"] + ["-"] * len(OINF_PEERS))
+        status, value, cpu, wall = run_capped(ours_oinf, (Acl, H, h), cap=20 * cap)
+        if status != "ok":
+            rows.append([n, "-", "-", _cell(status, value, cpu, wall, 20 * cap)] + ["-"] * len(OINF_PEERS))
+            print("  ", " | ".join(map(str, rows[-1])), flush=True)
             continue
-        for label, fn in OINF_PEERS.items():
-            if label in skip:
-                row.append(skip[label])
+        A, b, index, lps = value
+        row = [n, len(b), index, f"{cpu:.2f} (wall {wall:.1f})"]
+        for label, (fn, share) in OINF_PEERS.items():
+            if label in stopped:
+                row.append(stopped[label])
                 continue
-            t1 = time.perf_counter()
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    A, b = fn(Acl, H, h)
-                dt = time.perf_counter() - t1
-                verdict = compare(ours.set.A, ours.set.b, h_support(A, b), n)
-                row.append(f"{dt:.3f} ({dt / t_ours:.1f}x) {verdict}")
-                if dt > budget:
-                    skip[label] = f"skipped (> {budget:.0f} s at n={n})"
-            except ImportError:
-                skip[label] = "not installed"
-                row.append(skip[label])
-            except Exception as err:  # noqa: BLE001
-                row.append(f"fails ({type(err).__name__})")
+            c = cap * share
+            st, val, pcpu, pwall = run_capped(fn, (Acl, H, h), cap=c)
+            cell = _cell(st, val, pcpu, pwall, c, cpu)
+            if st == "ok":
+                cell += f" {len(val[1])}r " + compare_h(A, b, *val, n)
+            elif st == "timeout" or st == "crashed" or "MemoryError" in str(val):
+                stopped[label] = f"(stopped at n={n}: {cell})"
+            elif "ImportError" in str(val) or "ModuleNotFound" in str(val):
+                stopped[label] = cell = "not installed"
+            row.append(cell)
         rows.append(row)
         print("  ", " | ".join(map(str, row)), flush=True)
-    print("\nO∞ of the spring-mass chain (LQR Q = I, R = I), seconds (ratio to polyset), set vs ours")
-    table(rows, ["n", "facets", "index", "polyset s", *OINF_PEERS])
+    print("\nO∞ of the spring-mass chain (LQR Q = I, R = I): CPU s in a child process (ratio to "
+          "polyset), rows returned, set compared with ours by support functions")
+    table(rows, ["n", "facets", "index", "polyset CPU s", *OINF_PEERS])
 
 
 def mrpi_qhull(Acl, W: Polytope, s: int, alpha: float):
@@ -360,89 +458,130 @@ def mrpi_qhull(Acl, W: Polytope, s: int, alpha: float):
     return V / (1.0 - alpha)
 
 
-def bench_mrpi(max_n: int, budget: float, eps: float = 1e-3):
+def mrpi_cdd(Acl, W: Polytope, s: int, alpha: float):
+    """F(α, s) by a cdd loop: V <- cdd's irredundant generators of (V ⊕ A^i vert W)."""
+    import cdd
+
+    VW = W.vertices
+    V = VW.copy()
+    Ai = np.eye(len(Acl))
+    for _ in range(1, s):
+        Ai = Ai @ Acl
+        S = (V[:, None, :] + (VW @ Ai.T)[None, :, :]).reshape(-1, V.shape[1])
+        mat = cdd.matrix_from_array(np.c_[np.ones(len(S)), S], rep_type=cdd.RepType.GENERATOR)
+        cdd.matrix_canonicalize(mat)
+        V = np.array(mat.array).reshape(-1, S.shape[1] + 1)[:, 1:]
+    return V / (1.0 - alpha)
+
+
+def mrpi_ampyc(Acl, W: Polytope, eps: float):
+    from types import SimpleNamespace
+
+    from ampyc.utils import Polytope as AmpycPolytope
+    from ampyc.utils.set_computation import eps_min_RPI
+
+    n = len(Acl)
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # ampyc's convention is u = K x with A + B K: pass the closed loop, K = 0
+        sysa = SimpleNamespace(A=Acl, B=np.zeros((n, 1)), W=AmpycPolytope(A=W.A, b=W.b))
+        Pa, info = eps_min_RPI(sysa, np.zeros((1, n)), epsilon=eps, s_max=1000)
+    return np.asarray(Pa.A), np.asarray(Pa.b), info.get("s")
+
+
+def ours_mrpi(Acl, W, eps):
+    t0 = time.process_time()
+    F, s, alpha = mrpi_zonotope(Acl, W, eps)
+    tz = time.process_time() - t0
+    t0 = time.process_time()
+    rpi = rpi_outer(Acl, W, eps, max_facets=200)
+    tr = time.process_time() - t0
+    t0 = time.process_time()
+    try:
+        res = mrpi_outer(Acl, W, eps)
+        outer = (res.set.n_constraints, res.details.get("representation"))
+    except Exception as err:  # noqa: BLE001 - reported in the table
+        outer = ("-", f"raises {type(err).__name__}")
+    to = time.process_time() - t0
+    return ((F.center, F.generators), s, alpha, tz,
+            (rpi.set.A, rpi.set.b, rpi.converged, rpi.details.get("relative_template_gap")),
+            tr, outer, to)
+
+
+MRPI_PEERS = ("Qhull loop F(α,s)", "cdd loop F(α,s)", "ampyc eps_min_RPI")
+
+
+def bench_mrpi(ns, cap: float, eps: float = 1e-3):
+    _warm_imports()
     rows = []
-    slow: set[str] = set()  # peers that took longer than the budget: not run on larger n
-    for n in [2, 4, 6, 8]:
-        if n > max_n:
-            break
+    stopped: dict[str, str] = {}
+    for n in ns:
         sm = spring_mass(n)
         K, _ = lqr(sm.A, sm.B, np.eye(n), np.eye(sm.m))
         Acl = sm.A - sm.B @ K
         W = Polytope.from_box(-0.1 * np.ones(n), 0.1 * np.ones(n))
-        t0 = time.perf_counter()
-        F, s, alpha = mrpi_zonotope(Acl, W, eps)
-        tz = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rpi = rpi_outer(Acl, W, eps, max_facets=200)
-        tr = time.perf_counter() - t0
-        gap_t = rpi.details.get("relative_template_gap", float("nan"))
-        row = [n, s, F.n_generators, f"{tz:.3f}", f"{tr:.2f} {rpi.set.n_constraints}f "
-               f"{'RPI' if rpi.converged else 'not closed'} gap {gap_t:.1e}"]
-        D = np.vstack([np.eye(n), -np.eye(n)])
-        t1 = time.perf_counter()
-        try:
-            if "qhull" in slow:
-                raise TimeoutError(f"skipped: > {budget:.0f} s at a smaller n")
-            V = mrpi_qhull(Acl, W, s, alpha)
-            dt = time.perf_counter() - t1
-            # the Qhull loop computes F(α, s) itself: compare with the zonotope's exact support
-            gap = np.max(np.abs(v_support(V)(D) - F.support(D))) / np.max(F.support(D))
-            row.append(f"{dt:.2f} {len(V)}v {'same' if gap <= 1e-6 else f'DIFF {gap:.1e}'}")
-            if dt > budget:
-                slow.add("qhull")
-        except TimeoutError as err:
-            row.append(str(err))
-        except Exception as err:  # noqa: BLE001
-            row.append(f"fails ({type(err).__name__})")
-        try:
-            from types import SimpleNamespace
-
-            from ampyc.utils import Polytope as AmpycPolytope
-            from ampyc.utils.set_computation import eps_min_RPI
-
-            if "ampyc" in slow:
-                raise TimeoutError(f"skipped: > {budget:.0f} s at a smaller n")
-            t1 = time.perf_counter()
-            with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                # ampyc's convention is u = K x with A + B K: pass the closed loop, K = 0
-                sysa = SimpleNamespace(A=Acl, B=np.zeros((n, 1)), W=AmpycPolytope(A=W.A, b=W.b))
-                Pa, info = eps_min_RPI(sysa, np.zeros((1, n)), epsilon=eps, s_max=1000)
-            dt = time.perf_counter() - t1
-            ha = h_support(Pa.A, Pa.b)(D)
-            # the same Algorithm 1: compare with the exact support of F(α, s)
-            gap = np.max(np.abs(ha - F.support(D))) / np.max(F.support(D))
-            row.append(f"{dt:.2f} s={info.get('s')} {len(Pa.b)}f "
-                       f"{'same' if gap <= 1e-6 else f'DIFF {gap:.1e}'}")
-            if dt > budget:
-                slow.add("ampyc")
-        except TimeoutError as err:
-            row.append(str(err))
-        except ImportError:
-            row.append("not installed")
-        except Exception as err:  # noqa: BLE001
-            row.append(f"fails ({type(err).__name__})")
+        st, val, cpu, wall = run_capped(ours_mrpi, (Acl, W, eps), cap=20 * cap)
+        if st != "ok":
+            rows.append([n, "-", "-", _cell(st, val, cpu, wall, 20 * cap)] + ["-"] * (2 + len(MRPI_PEERS)))
+            print("  ", " | ".join(map(str, rows[-1])), flush=True)
+            continue
+        (Fc, FG), s, alpha, tz, (RA, Rb, closed, gap_t), tr, (facets, rep), to = val
+        F = Zonotope(Fc, FG)
+        row = [n, s, F.n_generators, f"{tz:.3f}",
+               f"{tr:.2f} {len(Rb)}f " + (f"RPI gap {gap_t:.1e}" if closed else "not closed"),
+               f"{to:.2f} {facets}f {rep}"]
+        D = np.vstack([np.eye(n), -np.eye(n),
+                       np.random.default_rng(0).normal(size=(DIRS, n))])
+        D /= np.linalg.norm(D, axis=1, keepdims=True)
+        hF = F.support(D)
+        peers = {"Qhull loop F(α,s)": (mrpi_qhull, (Acl, W, s, alpha)),
+                 "cdd loop F(α,s)": (mrpi_cdd, (Acl, W, s, alpha)),
+                 "ampyc eps_min_RPI": (mrpi_ampyc, (Acl, W, eps))}
+        for label, (fn, args) in peers.items():
+            if label in stopped:
+                row.append(stopped[label])
+                continue
+            pst, pval, pcpu, pwall = run_capped(fn, args, cap=cap)
+            cell = _cell(pst, pval, pcpu, pwall, cap, tz)
+            if pst == "ok":
+                if label.startswith("ampyc"):
+                    PA, pb, ps = pval
+                    hp = support_points(PA, pb, D)[0]
+                    cell += f" s={ps} {len(pb)}f"
+                else:
+                    hp = v_support(pval)(D)
+                    cell += f" {len(pval)}v"
+                # the same Algorithm 1: compare with the exact support of F(α, s)
+                g = np.max(np.abs(hp - hF)) / np.max(hF)
+                cell += " same" if g <= 1e-6 else f" DIFF {g:.1e}"
+            elif pst == "timeout" or pst == "crashed" or "MemoryError" in str(pval):
+                stopped[label] = f"(stopped at n={n}: {cell})"
+            row.append(cell)
         rows.append(row)
         print("  ", " | ".join(map(str, row)), flush=True)
-    print(f"\nmRPI of the spring-mass chain loops, W = 0.1 box, ε = {eps}: seconds")
+    print(f"\nmRPI of the spring-mass chain loops, W = 0.1 box, ε = {eps}: CPU s in a child "
+          "process (peers: ratio to polyset's zonotope), compared with the exact support of "
+          "F(α, s)")
     table(rows, ["n", "s", "generators", "zonotope F(α,s) s", "RPI template (200 facets)",
-                 "Qhull loop F(α,s)", "ampyc eps_min_RPI"])
+                 "mrpi_outer", *MRPI_PEERS])
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--kn", type=int, default=15)
-    ap.add_argument("--budget", type=float, default=60.0)
-    ap.add_argument("--oinf-max-n", type=int, default=40)
-    ap.add_argument("--mrpi-max-n", type=int, default=8)
+    ap.add_argument("--budget", type=float, default=60.0, help="K_N: seconds per peer step")
+    ap.add_argument("--cap", type=float, default=60.0,
+                    help="O∞/mRPI: wall-clock cap per peer and point (s; some peers get half, "
+                         "polyset 20 times)")
+    ap.add_argument("--ns", default=",".join(map(str, NS)), help="O∞/mRPI chain sizes")
     ap.add_argument("--only", default="kn,oinf,mrpi")
     args = ap.parse_args()
     parts = args.only.split(",")
+    ns = [int(v) for v in args.ns.split(",")]
     if "mrpi" in parts:
-        bench_mrpi(args.mrpi_max_n, args.budget)
+        bench_mrpi(ns, args.cap)
     if "oinf" in parts:
-        bench_oinf(args.oinf_max_n, args.budget)
+        bench_oinf(ns, args.cap)
     if "kn" in parts:
         bench_kn(args.kn, args.budget)
 
