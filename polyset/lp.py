@@ -504,6 +504,55 @@ def maximize_trusted(c, A, b, Ae=None, be=None, tol: Tolerance | None = None, *,
     return _maximize_checked(np.asarray(c, float), A, b, Ae, be, resolve(tol), unit_rows)
 
 
+def maximize_on_working_set(c, A, b, live, start, tol: Tolerance, *, enough: float | None = None,
+                            rounds: int = 8) -> LPResult | None:
+    """``max c'x`` over ``{A[live] x <= b[live]}`` (unit rows, no equalities) by constraint
+    generation, or ``None`` when it does not settle (then solve the LP over all rows).
+
+    The cutting-plane form of the simplex method's working set (Bertsimas & Tsitsiklis,
+    *Introduction to Linear Optimization*, 1997, §6.3): the certified LP over the rows
+    ``start`` (which must keep it bounded, e.g. a cap row on ``c``) and the ``8n + 8`` live
+    rows most aligned with ``c``. Its value bounds the LP over all live rows from above, so
+    it is returned at once when it is at most ``enough`` (a redundancy proof needs no more).
+    Otherwise its maximizer is checked against every live row: if it violates none (to the
+    tolerance), it is optimal for all of them and returned; else the violated rows join and
+    the LP is solved again. ``y`` of the result has one entry per row of ``A`` (0 off the
+    working set). Infeasible working sets return their (certified) infeasible answer: the
+    whole set is infeasible too.
+    """
+    m, n = A.shape
+    live = np.asarray(live)
+    working = np.zeros(m, bool)
+    cos = (A @ c)[live]
+    k = min(len(live), 8 * n + 8)
+    if k:
+        working[live[np.argpartition(-cos, k - 1)[:k]]] = True
+    working[np.asarray(start, int)] = True
+    bound = tol.bound(b[live])
+    for _ in range(rounds):
+        rows = np.flatnonzero(working)
+        try:
+            res = maximize_trusted(c, A[rows], b[rows], None, None, tol, unit_rows=True)
+        except UncertifiedLPError:
+            return None
+        if res.status == INFEASIBLE:
+            return res
+        if res.status != OPTIMAL or res.x is None:
+            return None
+        y = None
+        if res.y is not None:
+            y = np.zeros(m)
+            y[rows] = res.y[:len(rows)]
+        out = LPResult(res.status, res.value, res.x, res.solver, y)
+        if enough is not None and res.value <= enough:
+            return out
+        violated = live[((A @ res.x)[live] - b[live] > bound) & ~working[live]]
+        if not len(violated):
+            return out
+        working[violated] = True
+    return None
+
+
 def _maximize_checked(c, A, b, Ae, be, tol: Tolerance, unit_rows: bool = False) -> LPResult:
     """The chain behind :func:`maximize`; every answer it returns carries a certificate.
 

@@ -584,46 +584,21 @@ _UNDECIDED = object()
 
 
 def _lp_redundancy_working(i, A_lp, b_lp, b, tol: Tolerance):
-    """:func:`_lp_redundancy` by constraint generation (the cutting-plane form of the simplex
-    method's working set, as in :mod:`polyset.support`): the LP over row ``i`` (relaxed by 1)
-    and the live rows most aligned with ``a_i``. Its value bounds the LP over all rows from
-    above, so a value ``<= b_i + tol`` proves row ``i`` redundant (the certificate's
-    multipliers are those of the working rows). Otherwise its maximizer ``x`` is checked
-    against every live row: if none is violated, ``x`` is a point of the set without row
-    ``i`` that violates row ``i``, so the row is a facet; else the violated rows join and the
-    LP is solved again. Returns what :func:`_lp_redundancy` returns, or ``_UNDECIDED`` (then
-    the LP over all rows decides)."""
-    m, n = A_lp.shape
+    """:func:`_lp_redundancy` by constraint generation (:func:`polyset.lp.maximize_on_working_set`)
+    over the live rows and row ``i`` relaxed by 1: a working set's value ``<= b_i + tol``
+    proves row ``i`` redundant (it bounds the LP over all rows from above); a maximizer
+    inside every live row that violates row ``i`` proves it a facet. Returns what
+    :func:`_lp_redundancy` returns, or ``_UNDECIDED`` (then the LP over all rows decides)."""
     live = np.flatnonzero(b_lp < _NO_BOUND)
-    cos = A_lp[live] @ A_lp[i]
-    k = min(len(live), 8 * n + 8)
-    working = np.zeros(m, bool)
-    working[live[np.argpartition(-cos, k - 1)[:k]]] = True
-    working[i] = True
-    for _ in range(8):
-        rows = np.flatnonzero(working)
-        try:
-            res = lp.maximize_trusted(A_lp[i], A_lp[rows], b_lp[rows], None, None, tol,
-                                      unit_rows=True)
-        except UncertifiedLPError:
-            return _UNDECIDED
-        if res.status != lp.OPTIMAL or res.x is None:
-            return _UNDECIDED
-        if res.value <= b[i] + tol.bound(b[i]):
-            b_lp[i] = _NO_BOUND
-            y = None
-            if res.y is not None:
-                y = np.zeros(m)
-                y[rows] = res.y[:len(rows)]
-            return lp.LPResult(res.status, res.value, res.x, res.solver, y)
-        slack = A_lp[live] @ res.x - b_lp[live]
-        violated = live[slack > tol.bound(b_lp[live])]
-        violated = violated[~working[violated]]
-        if not len(violated):
-            b_lp[i] = b[i]  # x is in the set without row i and violates row i: a facet
-            return None
-        working[violated] = True
-    return _UNDECIDED
+    res = lp.maximize_on_working_set(A_lp[i], A_lp, b_lp, live, [i], tol,
+                                     enough=b[i] + tol.bound(b[i]))
+    if res is None or res.status != lp.OPTIMAL:
+        return _UNDECIDED
+    if res.value <= b[i] + tol.bound(b[i]):
+        b_lp[i] = _NO_BOUND
+        return res
+    b_lp[i] = b[i]  # optimal over every live row and above b_i: a facet
+    return None
 
 
 def _rays_decide(A, b, Ae, be, center, tol: Tolerance, rng_seed: int, ray_targets,

@@ -72,3 +72,19 @@ def test_a_point_inside_a_face_is_purified_to_an_optimal_vertex():
         res = lp._vertex_refined(c, A, b, np.zeros((0, 3)), np.zeros(0), np.array(start),
                                  lp.resolve(None))
         assert res is not None and np.allclose(res.x, 1.0) and res.value == pytest.approx(6.0)
+
+
+def test_constraint_generation_finds_the_lp_optimum_over_all_rows():
+    """maximize_on_working_set over 2000 random rows in 8-D equals the LP over all rows."""
+    from polyset.tolerance import DEFAULT
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(2000, 8))
+    A /= np.linalg.norm(A, axis=1, keepdims=True)
+    b = rng.uniform(0.5, 1.5, size=2000)
+    for c in rng.normal(size=(10, 8)):
+        full = lp.maximize(c, A, b)
+        ws = lp.maximize_on_working_set(c, A, b, np.arange(2000), [], DEFAULT)
+        assert ws is not None and ws.status == lp.OPTIMAL
+        assert abs(ws.value - full.value) <= 1e-8 * max(1.0, abs(full.value))
+        assert np.all(A @ ws.x <= b + 1e-8)
