@@ -425,45 +425,88 @@ class OffsetFreeMPC:
         self.z = np.r_[np.zeros(n) if x_hat is None else x_hat, np.zeros(m) if d_hat is None else d_hat]
 
     def observe(self, y, u):
-        """Advance the observer with measurement ``y`` and applied input ``u``."""
-        innovation = self.Ca @ self.z - np.atleast_1d(y)
-        self.z = self.Aa @ self.z + self.Ba @ np.atleast_1d(u) + self.L @ innovation
+        """Advance the observer with measurement ``y`` and applied input ``u``
+        (:meth:`observe_many` on the one estimate)."""
+        self.z = self.observe_many(self.z[None], np.atleast_1d(np.asarray(y, float))[None],
+                                   np.atleast_1d(np.asarray(u, float))[None])[0]
+
+    def observe_many(self, Z, Y, U) -> np.ndarray:
+        """The observer step for every row: estimates ``Z`` (``k x (n+m)``), measurements ``Y``
+        (``k x 1``) and applied inputs ``U`` (``k x m``); row-wise (``einsum``), so a row's
+        estimate does not depend on the others."""
+        Z, Y, U = (np.atleast_2d(np.asarray(a, float)) for a in (Z, Y, U))
+        innovation = np.einsum("ij,kj->ki", self.Ca, Z) - Y
+        return (np.einsum("ij,kj->ki", self.Aa, Z) + np.einsum("ij,kj->ki", self.Ba, U)
+                + np.einsum("ij,kj->ki", self.L, innovation))
 
     def solve(self, x=None, reference=None) -> ControlResult:
-        """Control from the current estimate (``x`` is ignored: the estimate is used)."""
-        n = self.system.n
-        xh, dh = self.z[:n], self.z[n:]
-        r = 0.0 if reference is None else float(np.ravel(reference)[0])
-        try:
-            xs, us, exact = self.tracking.target(r, dh)
-        except NoAdmissibleTarget as exc:
-            return ControlResult(None, False, f"no_admissible_target: {exc}",
-                                 info={"x_hat": xh.copy(), "d_hat": dh.copy()})
-        # Prediction with the disturbance: x+ = A x + B (u + d̂): shift input by d̂.
-        res = self._solve_with_disturbance(xh, xs, us, dh)
-        res.info.update({"x_hat": xh.copy(), "d_hat": dh.copy(), "x_s": xs, "u_s": us})
-        return res
+        """Control from the current estimate (``x`` is ignored: the estimate is used);
+        :meth:`solve_estimates` on the one estimate."""
+        return self.solve_estimates(self.z[None], reference)[0]
 
-    def _solve_with_disturbance(self, xh, xs, us, dh) -> ControlResult:
-        """MPC on ``x+ = A x + B (u + d̂)``: substitute ``ũ = u + d̂`` (then ``ũ ∈ U + d̂``).
+    def solve_estimates(self, Z, reference=None) -> list[ControlResult]:
+        """Control from every estimate ``Z[i] = [x̂; d̂]`` (``k x (n+m)``; the observer's own
+        estimate is not used nor changed), all with the same output ``reference``.
 
-        The QP from ``x̂`` differs from the tracking MPC's only in its offsets: the terminal
-        rows move with the target (``x_N ∈ x_s + Xf``) and the input rows with ``d̂``
-        (``ũ ∈ U + d̂``), both by translation, so ``w(x_s, d̂) = w_0 + W_x x_s + W_d d̂``
-        (:meth:`_offset_map`) and one QP workspace serves every estimate.
+        Per row, the disturbance-aware target ``(x_s, u_s)`` of :class:`SteadyStateTarget`
+        (one workspace for every row and step), then the MPC on ``x⁺ = A x + B (u + d̂)``
+        with ``ũ = u + d̂`` (so ``ũ ∈ U + d̂``) around ``(x_s, u_s + d̂)``. Its QP differs from
+        the tracking MPC's only in its offsets: the terminal rows move with the target
+        (``x_N ∈ x_s + Xf``) and the input rows with ``d̂``, both by translation, so
+        ``w(x_s, d̂) = w_0 + W_x x_s + W_d d̂`` (:meth:`_offset_map`) and one batch on one QP
+        workspace serves every estimate (:meth:`controllers.qp.CondensedQP.solve_many` with
+        per-row offsets). Returns the input ``u = ũ_0 − d̂``; ``info`` holds ``x_hat``,
+        ``d_hat``, ``x_s``, ``u_s``.
         """
         mpc = self.tracking.mpc
+        n, m, N = self.system.n, self.system.m, mpc.N
+        Z = checked_states(Z, n + m)
+        k = len(Z)
+        r = 0.0 if reference is None else float(np.ravel(reference)[0])
+        out: list = [None] * k
+        rows, targets = [], []
+        for i in range(k):
+            xh, dh = Z[i, :n], Z[i, n:]
+            try:
+                xs, us, _ = self.tracking.target(r, dh)
+            except NoAdmissibleTarget as exc:
+                out[i] = ControlResult(None, False, f"no_admissible_target: {exc}",
+                                       info={"x_hat": xh.copy(), "d_hat": dh.copy()})
+                continue
+            rows.append(i)
+            targets.append((xs, us))
+        if not rows:
+            return out
+        idx = np.array(rows)
+        Xh, Dh = Z[idx, :n], Z[idx, n:]
+        XS = np.array([t[0] for t in targets])
+        UT = np.array([t[1] for t in targets]) + Dh          # the target of ũ = u + d̂
         qp0, w0, Wx, Wd = self._offset_map()
-        inner = LinearMPC.__new__(LinearMPC)
-        inner.__dict__.update(mpc.__dict__)
-        qp = qp0.with_offsets(w0 + (Wx @ xs if mpc.shift else 0.0) + Wd @ dh)
-        inner._qp = qp
-        inner._build_qp = lambda _xs: qp  # the offsets above already hold the target
-        res = inner.solve(xh, (xs, us + dh))
-        if res.feasible:
-            res.u = res.u - dh
-            res.u_pred = res.u_pred - dh
-        return res
+        W = w0 + np.einsum("ij,kj->ki", Wd, Dh)
+        if mpc.shift:
+            W = W + np.einsum("ij,kj->ki", Wx, XS)
+        F = (np.einsum("ij,kj->ki", mpc.F, Xh) + np.einsum("ij,kj->ki", mpc.F_xs, XS)
+             + np.einsum("ij,kj->ki", mpc.F_us, UT))
+        U, values, statuses, dt = qp0.solve_many(Xh, F, offsets=W)
+        free = np.einsum("ij,kj->ki", mpc.Phi, Xh)
+        d = free.reshape(len(idx), N + 1, n) - XS[:, None, :]
+        Ud = np.repeat(UT[:, None, :], N, axis=1)
+        const = (np.einsum("kti,ij,ktj->k", d[:, :N], mpc.Q, d[:, :N])
+                 + np.einsum("ki,ij,kj->k", d[:, N], mpc.P, d[:, N])
+                 + np.einsum("kti,ij,ktj->k", Ud, mpc.R, Ud))
+        Uz = np.where(np.isnan(U), 0.0, U)
+        Xp = (free + np.einsum("ij,kj->ki", mpc.Gam, Uz)).reshape(len(idx), N + 1, n)
+        share = dt / max(k, 1)
+        for j, i in enumerate(rows):
+            info = {"x_hat": Xh[j].copy(), "d_hat": Dh[j].copy(), "x_s": targets[j][0],
+                    "u_s": targets[j][1]}
+            if statuses[j] != "optimal":
+                out[i] = ControlResult(None, False, statuses[j], solve_time=share, info=info)
+                continue
+            Up = U[j].reshape(N, m) - Dh[j]
+            out[i] = ControlResult(Up[0].copy(), True, "optimal", float(values[j] + const[j]),
+                                   Xp[j], Up, share, info)
+        return out
 
     def _offset_map(self):
         """``(qp_0, w_0, W_x, W_d)``: the tracking MPC's QP at ``x_s = 0``, ``d̂ = 0`` and the

@@ -65,6 +65,15 @@ class CondensedQP:
         keep = self._keep
         return np.concatenate([w[keep] / self._norms, w[~keep] + self.tol.bound(w[~keep])])
 
+    def _offsets_many(self, W):
+        """Per-row offsets ``W`` (``k x len(w)``, as given to the constructor) as stored."""
+        W = np.asarray(W, float)
+        if W.ndim != 2 or W.shape[1] != len(self._keep):
+            raise DimensionError(f"offsets have shape {W.shape}, expected (k, {len(self._keep)})")
+        keep = self._keep
+        return np.concatenate([W[:, keep] / self._norms,
+                               W[:, ~keep] + self.tol.bound(W[:, ~keep])], axis=1)
+
     def with_offsets(self, w) -> CondensedQP:
         """The same QP with offsets ``w`` (as given to the constructor) in place of its own:
         ``H``, ``G`` and ``E`` are shared, and so is the DAQP workspace (``H`` is not
@@ -147,8 +156,10 @@ class CondensedQP:
         # at the minimizer (H U = −f) the value 1/2 U'HU + f'U equals f'U / 2
         return U, 0.5 * np.einsum("ki,ki->k", F, U)
 
-    def solve_many(self, X0, F):
-        """Solve for every row of ``X0`` (``k x n``) with linear terms ``F`` (``k x Nm``).
+    def solve_many(self, X0, F, offsets=None):
+        """Solve for every row of ``X0`` (``k x n``) with linear terms ``F`` (``k x Nm``)
+        and, when given, offsets ``offsets`` (``k x len(w)``, one ``w`` per row, as given to
+        the constructor) in place of the QP's own.
 
         The same QPs as :meth:`solve`, with the linear algebra around them (bounds, the
         initial-state rows, the re-verification) done once for the batch. A row whose
@@ -166,7 +177,12 @@ class CondensedQP:
         # row-wise einsum, not a BLAS product: a row's numbers do not depend on the batch
         # nor on the number of BLAS threads (campaigns give identical numbers everywhere)
         bounds = np.einsum("ij,kj->ki", self.E, X0)
-        bounds += self.w
+        if offsets is None:
+            bounds += self.w
+        else:
+            if len(offsets) != k:
+                raise DimensionError(f"{len(offsets)} rows of offsets for {k} states")
+            bounds += self._offsets_many(offsets)
         upper = np.ascontiguousarray(bounds[:, :self._m])
         statuses = ["optimal"] * k
         U = np.full((k, self.G.shape[1]), np.nan)

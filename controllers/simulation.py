@@ -283,37 +283,48 @@ class ObserverController:
         self._prev = None
 
     def solve(self, x, reference=None):
-        y = float(np.asarray(x)[self.idx])
-        if self._prev is not None:
-            self.of.observe(*self._prev)
-        else:
-            x_hat = np.zeros(self.of.system.n)
-            x_hat[int(np.argmax(self.of.C.ravel()))] = y
-            self.of.reset(x_hat)
-        res = self.of.solve(None, reference)
-        self._prev = (y, res.u if res.feasible else np.zeros(1))
-        return res
+        saved = None if self._prev is None else (self.of.z, self._prev)
+        out, state = self._advance(np.asarray(x, float)[None], reference, [saved])
+        self.of.z, self._prev = state[0]
+        return out[0]
 
     def reset_many(self, k: int) -> None:
         """Start ``k`` trajectories, each with a fresh observer (as :meth:`reset`)."""
-        self._trajectories = [None] * int(k)  # per trajectory: (observer state, last (y, u))
+        self._trajectories = [None] * int(k)  # per trajectory: (estimate, last (y, u))
 
     def solve_many(self, X, reference=None, rows=None) -> list:
         """:meth:`solve` for trajectory ``rows[i]`` at the (full) state ``X[i]``, each
-        trajectory with its own observer: the same numbers as one :meth:`reset` and
-        :meth:`solve` run per trajectory (the same code runs on its restored state)."""
+        trajectory with its own observer, all advanced together: the same numbers as one
+        :meth:`reset` and :meth:`solve` run per trajectory (both go through the same
+        row-wise code, :meth:`_advance`)."""
         X = np.atleast_2d(np.asarray(X, float))
         rows = range(len(X)) if rows is None else rows
-        out = []
-        for x, r in zip(X, rows):
-            saved = self._trajectories[int(r)]
-            if saved is None:
-                self.reset()
-            else:
-                self.of.z, self._prev = saved[0].copy(), saved[1]
-            out.append(self.solve(x, reference))
-            self._trajectories[int(r)] = (self.of.z.copy(), self._prev)
+        out, state = self._advance(X, reference, [self._trajectories[int(r)] for r in rows])
+        for r, st in zip(rows, state):
+            self._trajectories[int(r)] = st
         return out
+
+    def _advance(self, X, reference, saved):
+        """One step of the trajectories whose full states are the rows of ``X`` and whose
+        observer states are ``saved`` (``(estimate, (y, u))`` of the previous step, or None
+        at the start): the observer steps of the rows at once
+        (:meth:`~controllers.mpc.OffsetFreeMPC.observe_many`), then one batch of targets
+        and QPs (:meth:`~controllers.mpc.OffsetFreeMPC.solve_estimates`). Returns the
+        results and the new observer states."""
+        of = self.of
+        n, m = of.system.n, of.system.m
+        Y = X[:, [self.idx]]
+        Z = np.zeros((len(X), n + m))
+        Z[:, int(np.argmax(of.C.ravel()))] = Y[:, 0]   # a fresh estimate: the measurement
+        have = [j for j, sv in enumerate(saved) if sv is not None]
+        if have:
+            Z[have] = of.observe_many(np.array([saved[j][0] for j in have]),
+                                      np.array([[saved[j][1][0]] for j in have]),
+                                      np.array([np.atleast_1d(saved[j][1][1]) for j in have]))
+        out = of.solve_estimates(Z, reference)
+        state = [(Z[j].copy(), (float(Y[j, 0]), r.u if r.feasible else np.zeros(m)))
+                 for j, r in enumerate(out)]
+        return out, state
 
 
 def regulator_controllers(quad: Quadcopter, variant: str, tuning: dict) -> dict:

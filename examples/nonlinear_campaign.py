@@ -11,6 +11,11 @@ in lockstep, on two worker processes. Each campaign reports its failures per che
 95 % Clopper–Pearson upper bound on the failure rate, and the first counterexample is
 replayed on its own (the same numbers, in the model's units: rad, rad/s, m, m/s).
 
+Then the design that does hold: the robust constraint-tightening design
+(:func:`controllers.tube.robust_design`: rigorous mismatch bound, tightened MPCs, certificate)
+from its certified region and from a larger one, where the certificate covers only the
+start states its MPCs are feasible from.
+
 Run: python examples/nonlinear_campaign.py [n_per_region]   (default 2000; 10000 takes a
 couple of minutes on 2 cores)
 """
@@ -48,6 +53,24 @@ def main(n: int = 2000) -> None:
             f"{name} = {v:.5f}" for name, v in zip(STATE_NAMES, x) if name in ("alpha", "beta")))
         failed, _ = replay(merged_campaign_spec(TUNING, "textbook", steps=50), cex)
         print(f"    replayed alone, it fails: {sorted(failed)}")
+    robust(n)
+
+
+def robust(n: int) -> None:
+    from controllers.nonlinear_campaigns import robust_campaign
+    from controllers.tube import robust_design
+
+    t0 = time.perf_counter()
+    design = robust_design()
+    print(f"\nrobust design: certificate {design.verdict} ({time.perf_counter() - t0:.1f} s)")
+    for region in ("certified", "larger"):
+        t0 = time.perf_counter()
+        res = robust_campaign(design, n, region=region, steps=50, workers=2)
+        print(f"{res.name}: {res.trajectories} trajectories x 50 steps in "
+              f"{time.perf_counter() - t0:.1f} s")
+        for c in CHECKS:
+            print(f"  {c:22s} {res.failures.get(c, 0):6d} failures   rate <= "
+                  f"{res.upper_bound(c):.2e} (95 % upper bound)")
 
 
 if __name__ == "__main__":
