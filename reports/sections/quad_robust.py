@@ -95,15 +95,16 @@ EXPLANATIONS = {
 }
 
 
-def _robust_consequence(criterion: str) -> str:
+def _robust_consequence(criterion: str, generic: str) -> str:
     """What a failure of a campaign criterion means for the robust design's certificate."""
     if criterion == "initial_feasibility":
-        return (" (outside the certified region, which is where the robust MPCs are feasible: "
-                "the region the robust design gives up, a finding about its size)")
+        return ("the robust MPCs have no solution at these start states: they lie outside the "
+                "certified region (the region the robust design gives up; a finding about its "
+                "size, not a contradiction)")
     if criterion in CERTIFIED_CRITERIA:
-        return (" (from a start state where the robust MPCs were feasible, i.e. in the certified "
-                "region: this contradicts the certificate)")
-    return " (not part of the certificate's claim)"
+        return (generic + " from a start state where the robust MPCs were feasible, i.e. in the "
+                "certified region: this contradicts the certificate")
+    return generic + " (not part of the certificate's claim)"
 
 
 @register
@@ -114,7 +115,7 @@ class RobustDesign(Section):
     models = ("quadcopter",)
     explanations = {**EXPLANATIONS, **{k.replace("campaign.", "robust_campaign."): Explanation(
         v.title.replace("campaign:", "robust design on the nonlinear plant:"), v.margin_units,
-        v.consequence + _robust_consequence(k.split(".", 1)[1]), "")
+        _robust_consequence(k.split(".", 1)[1], v.consequence), "")
         for k, v in CAMPAIGN_EXPLANATIONS.items()}}
 
     @classmethod
