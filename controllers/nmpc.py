@@ -45,6 +45,15 @@ from .quadcopter import Quadcopter
 SEED_Q = np.diag([0, 0, 0, 0, 0, 1, 0, 0, 0, 100, 100, 10000.0])
 SEED_R = 3 * np.eye(4)
 INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
+# Back-offs of the solver's bounds (relative). An interior-point answer at tol 1e-8 meets its
+# bounds only to about the tolerance, and re-simulating its inputs moves x_N by the gap
+# residuals: measured V_f(x_N) up to 3e-5 alpha above alpha on the re-simulation when the
+# terminal constraint is active. The solver therefore imposes V_f(x_N) <= alpha (1 - 1e-4) and
+# H x <= h - 1e-6 max(1, |h|); the answer is then verified against alpha and h. Omega of a
+# smaller level is inside Omega_alpha and inherits its certificate (V_f decreases on all of
+# Omega_alpha), so nothing the terminal ingredients guarantee is lost.
+TERMINAL_BACKOFF = 1e-4
+ROW_BACKOFF = 1e-6
 INTERRUPT_STATUSES = ("User_Requested_Stop", "user_interrupt")
 
 
@@ -87,15 +96,66 @@ class StateConstraints:
         return cls(np.array(rows).reshape(-1, n), np.array(rhs, float))
 
 
-def _verbose_off(solver: str) -> dict:
+SOLVERS = ("sqpmethod", "fatrop", "ipopt")
+QP_SOLVERS = ("hpipm", "qrqp", "osqp", "piqp", "proxqp", "qpoases", "daqp")
+
+
+@dataclass(frozen=True)
+class StageStructure:
+    """The multiple-shooting problem's stage layout, as the OCP-structured solvers read it.
+
+    Variables ``[x_0, u_0, x_1, u_1, …, x_{N-1}, u_{N-1}, x_N]``; constraint rows stage by
+    stage, ``[x_1 − F(x_0, u_0); x_2 − F(x_1, u_1); H x_1; …; x_N − F(x_{N-1}, u_{N-1});
+    H x_{N-1}; H x_N; V_f(x_N)]``: the gap rows of stage ``k`` (identity on ``x_{k+1}``), then
+    the ``ng[k]`` path rows that depend on ``(x_k, u_k)`` only. ``nx``, ``nu``, ``ng`` have
+    ``N + 1`` entries (``nu[N] = 0``), as HPIPM and FATROP expect.
+    """
+
+    N: int
+    nx: tuple[int, ...]
+    nu: tuple[int, ...]
+    ng: tuple[int, ...]
+
+
+def _solver_options(solver: str, qpsol: str, structure: StageStructure, max_iter: int | None) -> dict:
+    """Options of each solver: quiet, tolerance 1e-8, the stage structure where it is used."""
+    st = structure
+    shape = {"N": st.N, "nx": list(st.nx), "nu": list(st.nu), "ng": list(st.ng)}
     if solver == "ipopt":
         return {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-8,
-                "ipopt.max_iter": 500}
+                "ipopt.max_iter": max_iter or 500}
+    if solver == "fatrop":
+        # mu_init 1e-4: the warm start is close to the solution (measured: 5.6 instead of 7.9
+        # iterations along the path). No boolean option is set: with one (even
+        # warm_start_init_point = false) the first solve of a new solver returns after 0
+        # iterations, unsolved (CasADi 3.7's FATROP interface).
+        return {"print_time": False, "structure_detection": "manual", **shape,
+                "fatrop": {"print_level": 0, "tol": 1e-8, "max_iter": max_iter or 200,
+                           "mu_init": 1e-4}}
+    qp_opts: dict = {"error_on_fail": False}
+    if qpsol == "qrqp":
+        qp_opts.update(print_iter=False, print_header=False, print_info=False)
+    elif qpsol == "hpipm":
+        # "speed": the "robust" mode ends the SQP with Search_Direction_Becomes_Too_Small here
+        qp_opts.update(shape, hpipm={"mode": "speed", "iter_max": 100})
+    elif qpsol in ("osqp",):
+        qp_opts.update(verbose=False, osqp={"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10,
+                                            "max_iter": 20000, "polish": True})
     return {"print_time": False, "print_header": False, "print_iteration": False,
-            "print_status": False, "qpsol": "qrqp", "tol_pr": 1e-8, "tol_du": 1e-8,
-            "max_iter": 50, "error_on_fail": False,
-            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
-                              "error_on_fail": False}}
+            "print_status": False, "qpsol": qpsol, "tol_pr": 1e-8, "tol_du": 1e-8,
+            "max_iter": max_iter or 50, "error_on_fail": False, "qpsol_options": qp_opts}
+
+
+def _status(stats: dict, default: str = "unknown") -> str:
+    """The solver's return status as a string; FATROP's (an integer) is read from its unified
+    status: success -> ``Solve_Succeeded``, limited -> ``Maximum_Iterations_Exceeded``, else
+    ``fatrop:<status>`` (a solver failure)."""
+    status = stats.get("return_status", default)
+    if isinstance(status, str):
+        return status
+    unified = str(stats.get("unified_return_status", status))
+    return {"SOLVER_RET_SUCCESS": "Solve_Succeeded",
+            "SOLVER_RET_LIMITED": "Maximum_Iterations_Exceeded"}.get(unified, f"fatrop:{unified}")
 
 
 class NonlinearMPC:
@@ -112,17 +172,34 @@ class NonlinearMPC:
         hover, applied at every hover target, since the model does not depend on position
         or yaw).
     state_constraints : :class:`StateConstraints` on ``x_1..x_N`` or ``None``.
-    solver : ``"sqpmethod"`` (default) or ``"ipopt"`` (the reference, no fallback).
-    max_iter : iteration limit of the solver (default 50 SQP / 500 IPOPT iterations).
-    fallback : retry a failed SQP solve with IPOPT before reporting a solver failure.
+    solver : ``"fatrop"`` (default), ``"sqpmethod"`` (with ``qpsol``) or ``"ipopt"`` (the
+        reference, no fallback).
+    qpsol : the QP solver of ``sqpmethod`` (:data:`QP_SOLVERS`; ``"hpipm"`` gets the stage
+        structure).
+    max_iter : iteration limit of the solver (default 200 FATROP / 50 SQP / 500 IPOPT).
+    fallback : retry a failed solve with IPOPT before reporting a solver failure.
+    compiled : evaluate the NLP's functions (objective, constraints, their derivatives, the
+        Hessian of the Lagrangian) from C code compiled with the system C compiler instead of
+        CasADi's virtual machine (:func:`compiled_nlpsol`: built once per problem, about 20 s
+        with ``gcc -O1``, kept in the user cache; measured 2.3 instead of 3.8 ms per warm
+        FATROP solve). Without a working compiler the solver runs uncompiled, and
+        ``self.compiled`` says so.
+
+    Raises
+    ------
+    ValueError
+        For an unknown solver or QP solver, or a horizon below 1.
     """
 
     def __init__(self, quad: Quadcopter, N: int = 20, Q=None, R=None, h: float | None = None,
                  max_iter: int | None = None, terminal=None,
-                 state_constraints: StateConstraints | None = None, solver: str = "sqpmethod",
-                 name: str | None = None, fallback: bool = True):
-        if solver not in ("sqpmethod", "ipopt"):
-            raise ValueError(f"solver must be 'sqpmethod' or 'ipopt', got {solver!r}")
+                 state_constraints: StateConstraints | None = None, solver: str = "fatrop",
+                 name: str | None = None, fallback: bool = True, qpsol: str = "qrqp",
+                 compiled: bool = False):
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if qpsol not in QP_SOLVERS:
+            raise ValueError(f"qpsol must be one of {QP_SOLVERS}, got {qpsol!r}")
         if int(N) < 1:
             raise ValueError(f"horizon N must be >= 1, got {N}")
         self.quad = quad
@@ -136,8 +213,10 @@ class NonlinearMPC:
         self.model = rk4_model(quad, self.h)
         self.name = name or ("nmpc_terminal" if terminal is not None else "nmpc")
         self.solver_name = solver
+        self.qpsol = qpsol
         self.max_iter = max_iter
         self.fallback = bool(fallback)
+        self.compiled = bool(compiled)   # set to what is actually used by _build
         self._build()
         self._warm = None
 
@@ -147,37 +226,61 @@ class NonlinearMPC:
         xs, us = ca.SX.sym("xs", 12), ca.SX.sym("us", 4)
         X = [ca.SX.sym(f"x{k}", 12) for k in range(N + 1)]
         U = [ca.SX.sym(f"u{k}", 4) for k in range(N)]
+        S = self.state_constraints
+        nh = 0 if S is None else len(S.h)
+        # the solver sees its bounds backed off, so that its answer re-verifies on the model
+        # against the true bounds (see BACKOFF): a tighter constraint keeps every guarantee
+        h_solver = None if S is None else S.h - ROW_BACKOFF * np.maximum(1.0, np.abs(S.h))
         w, g, lbg, ubg = [], [], [], []
+        rows: dict = {}   # ("gap" | "path", k) or "terminal" -> the rows' indices in g
+
+        def add(key, expr, lo, hi):
+            start = len(lbg)
+            g.append(expr)
+            lbg.extend(lo)
+            ubg.extend(hi)
+            rows[key] = np.arange(start, len(lbg))
+
         J = 0
-        Hs = None if self.state_constraints is None else self.state_constraints
         for k in range(N):
             w += [X[k], U[k]]
             dx, du = X[k] - xs, U[k] - us
             J += ca.mtimes([dx.T, Q, dx]) + ca.mtimes([du.T, R, du])
-            g.append(F(X[k], U[k]) - X[k + 1])   # sign: A x + B u - x+ (OCP structure)
-            lbg += [0.0] * 12
-            ubg += [0.0] * 12
-            if Hs is not None and len(Hs.h):
-                g.append(ca.mtimes(Hs.H, X[k + 1]))
-                lbg += [-np.inf] * len(Hs.h)
-                ubg += list(Hs.h)
+            # gap row x_{k+1} - F(x_k, u_k): identity on x_{k+1}, as FATROP and HPIPM read it
+            add(("gap", k), X[k + 1] - F(X[k], U[k]), [0.0] * 12, [0.0] * 12)
+            if nh and k >= 1:
+                add(("path", k), ca.mtimes(S.H, X[k]), [-np.inf] * nh, list(h_solver))
         w.append(X[N])
+        if nh:
+            add(("path", N), ca.mtimes(S.H, X[N]), [-np.inf] * nh, list(h_solver))
         if self.terminal is not None:
             P = np.asarray(self.terminal.P, float)
             dN = X[N] - xs
             J += ca.mtimes([dN.T, P, dN])
-            g.append(ca.mtimes([dN.T, P, dN]))
-            lbg.append(-np.inf)
-            ubg.append(float(self.terminal.alpha))
+            add("terminal", ca.mtimes([dN.T, P, dN]), [-np.inf],
+                [float(self.terminal.alpha) * (1 - TERMINAL_BACKOFF)])
         self._nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(xs, us), "f": J, "g": ca.vertcat(*g)}
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._ng_stage = len(lbg) // N if self.terminal is None else (len(lbg) - 1) // N
-        opts = _verbose_off(self.solver_name)
-        if self.max_iter is not None:
-            opts["ipopt.max_iter" if self.solver_name == "ipopt" else "max_iter"] = int(self.max_iter)
-        self._solver = ca.nlpsol(self.name, self.solver_name, self._nlp, opts)
-        self._fallback = None
+        ng = [0] + [nh] * (N - 1) + [nh + (self.terminal is not None)]
+        self.structure = StageStructure(N, (12,) * (N + 1), (4,) * N + (0,), tuple(ng))
+        # warm start: each row takes the multiplier of the same row one stage later (the last
+        # stage keeps its own), the variables likewise (u_{N-1}, x_N repeated)
+        src = np.arange(len(lbg))
+        for (kind, k), idx in ((key, v) for key, v in rows.items() if key != "terminal"):
+            nxt = (kind, k + 1)
+            if nxt in rows:
+                src[idx] = rows[nxt]
+        self._shift_g = src
         nw = 16 * N + 12
+        self._shift_w = np.r_[np.arange(16, nw), np.arange(nw - 16, nw)]
+        opts = _solver_options(self.solver_name, self.qpsol, self.structure, self.max_iter)
+        self._solver = None
+        if self.compiled:
+            self._solver = compiled_nlpsol(self.name, self.solver_name, self._nlp, opts)
+            self.compiled = self._solver is not None
+        if self._solver is None:
+            self._solver = ca.nlpsol(self.name, self.solver_name, self._nlp, opts)
+        self._fallback = None
         lbx = np.tile(np.r_[np.full(12, -np.inf), np.full(4, self.quad.p.u_min)], N)
         ubx = np.tile(np.r_[np.full(12, np.inf), np.full(4, self.quad.p.u_max)], N)
         self._lbx = np.r_[lbx, np.full(12, -np.inf)]
@@ -188,13 +291,20 @@ class NonlinearMPC:
 
     def _fallback_solver(self):
         if self._fallback is None:
-            self._fallback = ca.nlpsol(self.name + "_ipopt", "ipopt", self._nlp, _verbose_off("ipopt"))
+            self._fallback = ca.nlpsol(self.name + "_ipopt", "ipopt", self._nlp,
+                                       _solver_options("ipopt", "", self.structure, None))
         return self._fallback
 
     def reset(self):
         """Forget the warm start: a new trajectory starts from its own initial guess (campaigns
         call this so that each trajectory depends only on its start state)."""
         self._warm = None
+
+    @property
+    def solver_label(self) -> str:
+        """The solver as a report names it, e.g. ``"fatrop (compiled)"``."""
+        base = {"sqpmethod": f"sqpmethod + {self.qpsol}"}.get(self.solver_name, self.solver_name)
+        return base + (" (compiled)" if self.compiled else "")
 
     def target(self, reference=None):
         """``(x_s, u_s)`` for ``reference = [px, py, pz, yaw]`` (hover there)."""
@@ -212,14 +322,9 @@ class NonlinearMPC:
     def _guess(self, x, us):
         if self._warm is not None:
             wv, lx, lg = self._warm
-            N = self.N
-            w0 = np.r_[wv[16:], wv[-16:-12], wv[-12:]]
-            lam_x = np.r_[lx[16:], lx[-16:-12], lx[-12:]]
-            s = self._ng_stage
-            lg_st = lg[: s * N]
-            lam_g = np.r_[lg_st[s:], lg_st[-s:], lg[s * N:]]
+            w0, lam_x = wv[self._shift_w], lx[self._shift_w]
             w0[:12] = x
-            return w0, lam_x, lam_g
+            return w0, lam_x, lg[self._shift_g]
         w0 = np.r_[np.tile(np.r_[x, us], self.N), x]
         return w0, None, None
 
@@ -271,10 +376,9 @@ class NonlinearMPC:
         except RuntimeError as err:
             if "KeyboardInterrupt" in str(err) or "interrupt" in str(err).lower():
                 raise KeyboardInterrupt from err
-            stats = solver.stats()
-            return None, str(stats.get("return_status", "solver_error")), False, solver.name()
+            return None, _status(solver.stats(), "solver_error"), False, solver.name()
         stats = solver.stats()
-        status = str(stats.get("return_status", "unknown"))
+        status = _status(stats)
         if status in INTERRUPT_STATUSES:
             raise KeyboardInterrupt(f"{solver.name()}: {status}")
         return sol, status, bool(stats.get("success", False)), solver.name()
@@ -317,6 +421,74 @@ class NonlinearMPC:
         return out, X
 
 
+COMPILE_FLAGS = ("-O1",)   # -O2 compiled for 210 s for a 10 % faster solve; -O0 gained nothing
+_COMPILED: dict = {}        # cache path -> loaded solver, per process
+_COMPILER_BROKEN: list = []  # the first build error, so that it is not retried per instance
+
+
+def compiled_nlpsol(name: str, solver: str, nlp: dict, opts: dict):
+    """``casadi.nlpsol(name, solver, nlp, opts)`` with the NLP's functions compiled to C.
+
+    CasADi generates C for the functions the solver evaluates (``jit``), the system C compiler
+    (``gcc``, or ``$CC``) builds them with :data:`COMPILE_FLAGS` into a shared library in the
+    user cache (``$XDG_CACHE_HOME/mpcverify``, else ``~/.cache/mpcverify``), in a directory
+    named by a hash of the NLP's serialized expressions, the options, the flags and the CasADi
+    version, and the solver is serialized there linking to it. Later calls, in this or another
+    process (campaign workers), load it (a fraction of a second) instead of compiling; a file
+    lock makes concurrent first builds wait for one another.
+
+    CasADi writes generated source to the working directory whatever its ``directory``
+    option says (and, on loading, a placeholder it removes when the solver is unloaded), so
+    the working directory is the build directory during the build and the cache's
+    ``scratch`` directory during the load.
+
+    Returns the solver, or ``None`` when no compiler works or the build fails (the caller then
+    builds the uncompiled solver; the error is remembered for the rest of the process).
+    """
+    import fcntl
+    import os
+    import shutil
+
+    fn = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    base = _cache_path("nlpsol", solver, fn.serialize(), sorted(opts.items(), key=str),
+                       COMPILE_FLAGS).with_suffix("")
+    if base in _COMPILED:
+        return _COMPILED[base]
+    cc = os.environ.get("CC") or "gcc"
+    if _COMPILER_BROKEN or shutil.which(cc) is None:
+        return None
+    target = base / "solver.casadi"
+    scratch = base.parent / "scratch"
+    here = os.getcwd()
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        scratch.mkdir(exist_ok=True)
+        with open(base / "lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)   # a concurrent first build: wait, then load it
+            try:
+                if not target.exists():
+                    os.chdir(base)
+                    jit = {"jit": True, "compiler": "shell", "jit_serialize": "link",
+                           "jit_name": "nmpc_jit",
+                           "jit_options": {"compiler": cc, "flags": list(COMPILE_FLAGS),
+                                           "verbose": False, "cleanup": False}}
+                    built = ca.nlpsol(name, solver, nlp, {**opts, **jit})
+                    built.save("solver.part")
+                    os.replace("solver.part", target)   # a reader sees no file or the whole one
+                    del built
+                    for obj in base.glob("*.o"):         # the library is what is linked
+                        obj.unlink()
+                os.chdir(scratch)
+                loaded = ca.Function.load(str(target))
+            finally:
+                os.chdir(here)
+    except (OSError, RuntimeError) as err:
+        _COMPILER_BROKEN.append(err)
+        return None
+    _COMPILED[base] = loaded
+    return loaded
+
+
 def terminal_design(quad: Quadcopter, Q=None, R=None, h: float | None = None,
                     state_constraints: StateConstraints | None = None, cache: bool = False,
                     **kwargs):
@@ -334,9 +506,12 @@ def terminal_design(quad: Quadcopter, Q=None, R=None, h: float | None = None,
     from mpcverify.nonlinear_terminal import Constraints, design_terminal_ingredients
 
     xs, us = quad.trim()
+    sc = state_constraints
+    # the rows as the NMPC's solver imposes them (backed off, see ROW_BACKOFF), so that
+    # Omega_alpha lies inside the constraint set the solver keeps
     cons = Constraints(np.full(4, quad.p.u_min), np.full(4, quad.p.u_max),
-                       None if state_constraints is None else state_constraints.H,
-                       None if state_constraints is None else state_constraints.h)
+                       None if sc is None else sc.H,
+                       None if sc is None else sc.h - ROW_BACKOFF * np.maximum(1.0, np.abs(sc.h)))
     Q = SEED_Q if Q is None else np.asarray(Q, float)
     R = SEED_R if R is None else np.asarray(R, float)
     # the Hessian enclosures are tightened by bisecting the cover along roll, pitch and their
@@ -396,9 +571,9 @@ def _cache_store(path, obj) -> None:
 
 
 # ----------------------------------------------------------------------------- campaigns
-def _make_nmpc(N, Q, R, terminal, state_constraints, params):
+def _make_nmpc(N, Q, R, terminal, state_constraints, params, compiled=False):
     return NonlinearMPC(Quadcopter(params), N=N, Q=Q, R=R, terminal=terminal,
-                        state_constraints=state_constraints)
+                        state_constraints=state_constraints, compiled=compiled)
 
 
 def _make_model_plant(params, h):
@@ -414,14 +589,17 @@ def _make_model_plant(params, h):
 
 def nmpc_campaign_spec(quad: Quadcopter, terminal=None, *, N: int = 20, Q=None, R=None,
                        state_constraints: StateConstraints | None = None, steps: int = 50,
-                       reference=(0.0, 0.0, 0.0, 0.0), name: str | None = None):
+                       reference=(0.0, 0.0, 0.0, 0.0), name: str | None = None,
+                       compiled: bool = False):
     """A :class:`mpcverify.campaign.CampaignSpec` for the NMPC at a hover target.
 
     The plant is the NMPC's own prediction model (RK4, ``h = Ts``): recursive feasibility and
     the decrease of the optimal value are properties of the nominal closed loop, and this is
     the loop the terminal certificate speaks about. ``U`` is the rotor box, ``X`` the
     configured state rows (none in the seed). Each trajectory starts cold (``reset``), so
-    results do not depend on chunking or on where chunks run.
+    results do not depend on chunking or on where chunks run. ``compiled``: each worker's
+    NMPC loads the compiled solver (:func:`compiled_nlpsol`; build it once beforehand, e.g. by
+    constructing the same NMPC with ``compiled=True`` in the parent process).
     """
     from functools import partial
 
@@ -437,7 +615,7 @@ def nmpc_campaign_spec(quad: Quadcopter, terminal=None, *, N: int = 20, Q=None, 
     ref = np.asarray(reference, float)
     target = quad.trim(ref[:3], ref[3])
     return CampaignSpec(
-        make_controller=partial(_make_nmpc, N, Q, R, terminal, state_constraints, p),
+        make_controller=partial(_make_nmpc, N, Q, R, terminal, state_constraints, p, compiled),
         make_plant=partial(_make_model_plant, p, p.Ts), X=X, U=U, steps=steps,
         target=target, reference=ref,
         name=name or ("NMPC with terminal set" if terminal is not None else "seed NMPC"))

@@ -60,6 +60,49 @@ def test_nmpc_matches_a_tight_ipopt_reference():
         x = QUAD.step(x, a.u)
 
 
+def test_the_compiled_solver_gives_the_uncompiled_answers_and_leaves_no_files(tmp_path, monkeypatch):
+    import shutil
+
+    from controllers import nmpc
+
+    if shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(nmpc, "_COMPILED", {})
+    monkeypatch.setattr(nmpc, "_COMPILER_BROKEN", [])
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    fast = NonlinearMPC(QUAD, N=6, compiled=True)
+    assert fast.compiled and fast.solver_label == "fatrop (compiled)"
+    plain = NonlinearMPC(QUAD, N=6)
+    assert not plain.compiled
+    x = np.zeros(12)
+    for k in range(4):
+        r = mpc_reference(0.2 * k)
+        a, b = fast.solve(x, r), plain.solve(x, r)
+        assert a.feasible and b.feasible
+        assert np.max(np.abs(a.u - b.u)) < 1e-9 and abs(a.value - b.value) <= 1e-9 * abs(b.value)
+        x = QUAD.step(x, a.u)
+    monkeypatch.setattr(nmpc, "_COMPILED", {})   # another process: loads the build, no compile
+    again = NonlinearMPC(QUAD, N=6, compiled=True)
+    fast.reset()   # both cold
+    assert again.compiled and np.array_equal(again.solve(np.zeros(12)).u, fast.solve(np.zeros(12)).u)
+    assert list(work.iterdir()) == []    # CasADi's generated source went to the cache
+
+
+def test_without_a_working_compiler_the_nmpc_runs_uncompiled(tmp_path, monkeypatch):
+    from controllers import nmpc
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setattr(nmpc, "_COMPILED", {})
+    monkeypatch.setattr(nmpc, "_COMPILER_BROKEN", [])
+    nm = NonlinearMPC(QUAD, N=4, compiled=True)
+    assert not nm.compiled and nm.solver_label == "fatrop"
+    assert nm.solve(np.zeros(12), [0.1, 0, 0, 0]).feasible
+
+
 def test_a_solver_failure_is_never_reported_as_infeasible():
     nm = NonlinearMPC(QUAD, N=20, max_iter=1, fallback=False)
     res = nm.solve(np.r_[np.zeros(9), 0.5, -0.5, 0.3], [0, 0, 0, 0])
@@ -145,15 +188,27 @@ def test_nmpc_with_terminal_set_lands_in_it_and_its_value_decreases(design):
         x = np.array(MODEL(x, res.u), float).ravel()
 
 
+def _same_campaign(a, b):
+    """Every number a campaign reports, and its counterexamples, bit for bit."""
+    da, db = a.to_dict(), b.to_dict()
+    for key in ("seconds", "settings"):
+        da.pop(key)
+        db.pop(key)
+    assert da == db
+
+
 @pytest.mark.slow
-def test_nmpc_campaign_is_identical_local_and_on_dask(design):
+def test_nmpc_campaign_is_identical_in_one_process_in_a_pool_and_on_dask(design):
     from dask.distributed import Client, LocalCluster
 
     ing, _ = design
-    spec = nmpc_campaign_spec(QUAD, ing, steps=5)
-    X0 = nmpc_start_states(6, seed=5)
-    local = run_campaign(spec, X0, workers=2, chunk_size=3)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cl, Client(cl) as c:
-        remote = run_campaign(spec, X0, scheduler=c, chunk_size=3)
-    assert local.failures == remote.failures
-    assert local.worst_margins == remote.worst_margins
+    X0 = nmpc_start_states(8, seed=5)
+    for term in (None, ing):   # the seed NMPC fails its decrease: counterexamples are compared too
+        spec = nmpc_campaign_spec(QUAD, term, steps=6)
+        alone = run_campaign(spec, X0, workers=1, chunk_size=8)
+        pooled = run_campaign(spec, X0, workers=2, chunk_size=3)
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cl, Client(cl) as c:
+            remote = run_campaign(spec, X0, scheduler=c, chunk_size=3)
+        assert alone.trajectories == 8 and sum(alone.judged.values()) > 0
+        _same_campaign(alone, pooled)
+        _same_campaign(alone, remote)

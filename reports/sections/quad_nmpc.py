@@ -26,7 +26,9 @@ class NMPCFlight(Section):
         qc = ctx.config.quadcopter
         quad = Quadcopter()
         self.qc, self.u_limits = qc, (quad.p.u_min, quad.p.u_max)
-        nm = NonlinearMPC(quad, N=qc.nmpc_N, Q=qc.nmpc_Q, R=qc.nmpc_R, h=qc.nmpc_h)
+        nm = NonlinearMPC(quad, N=qc.nmpc_N, Q=qc.nmpc_Q, R=qc.nmpc_R, h=qc.nmpc_h,
+                          compiled=not ctx.quick)   # built once per machine; --quick: uncompiled
+        self.solver_label = nm.solver_label
         self.duration = qc.nmpc_quick_duration_s if ctx.quick else qc.path_duration_s
         self.log = fly_nmpc(quad, nm, Tf=self.duration,
                             reference=partial(mpc_reference, Tf=qc.path_duration_s))
@@ -54,8 +56,9 @@ class NMPCFlight(Section):
             "limits of the linear design on purpose, so they are neither checked nor drawn "
             f"here).{partial_note} Largest |roll| {num(m['max_roll_rad'], 3)} rad, |pitch| "
             f"{num(m['max_pitch_rad'], 3)} rad; RMS position error {num(m['rms_error_xyz_m'], 3)} m; "
-            f"rotors saturated {num(m['rotor_saturation_time_s'], 3)} s; IPOPT median solve time "
-            f"{num(1e3 * m['median_solve_time_s'], 3)} ms. Without terminal ingredients the "
+            f"rotors saturated {num(m['rotor_saturation_time_s'], 3)} s; solve time ({self.solver_label}, "
+            f"wall, this run) median {num(1e3 * m['median_solve_time_s'], 3)} ms, worst "
+            f"{num(1e3 * m['max_solve_time_s'], 3)} ms. Without terminal ingredients the "
             "suite has no stability or recursive-feasibility claim to check for this design: "
             "what is judged is its own constraints and its solver along the path."),
             doc.figure(a, "NMPC flight: 3-D path and reference, positions against their "

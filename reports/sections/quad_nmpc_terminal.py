@@ -86,7 +86,12 @@ class NMPCTerminal(Section):
         self.above = {c.id: c for c in check_nonlinear_terminal(
             model, ing.with_changes(alpha=1.1 * ing.alpha), cons, name="quadcopter",
             samples=1000 if ctx.quick else 4000, seed=ctx.seed)}["terminal.lyapunov_decrease"]
-        nm = NonlinearMPC(quad, N=N, Q=Q, R=R, h=h, terminal=ing, state_constraints=sc)
+        # compiled (built once per problem and machine, then cached) unless --quick, whose few
+        # solves do not repay the build
+        compiled = not ctx.quick
+        nm = NonlinearMPC(quad, N=N, Q=Q, R=R, h=h, terminal=ing, state_constraints=sc,
+                          compiled=compiled)
+        self.solver_label = nm.solver_label
         self.duration = qc.nmpc_quick_duration_s if ctx.quick else qc.path_duration_s
         self.log = fly_nmpc(quad, nm, Tf=self.duration,
                             reference=partial(mpc_reference, Tf=qc.path_duration_s))
@@ -101,7 +106,7 @@ class NMPCTerminal(Section):
         for label, design, term, cons_x in (("seed NMPC (no terminal set)", "nmpc", None, None),
                                             ("NMPC + terminal set", "nmpc_terminal", ing, sc)):
             spec = nmpc_campaign_spec(quad, term, N=N, Q=Q, R=R, state_constraints=cons_x,
-                                      steps=steps)
+                                      steps=steps, compiled=compiled)
             camp = run_campaign(spec, X0, workers=ctx.workers, scheduler=ctx.scheduler,
                                 progress=ctx.progress, chunk_size=max(2, n // 16))
             for c in camp.checks("quadcopter"):
