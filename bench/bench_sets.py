@@ -499,7 +499,8 @@ def ours_mrpi(Acl, W, eps):
     t0 = time.process_time()
     try:
         res = mrpi_outer(Acl, W, eps)
-        outer = (res.set.n_constraints, res.details.get("representation"))
+        outer = (res.set.n_constraints, res.details.get("representation")
+                 + ("" if res.converged else " (not closed)"))
     except Exception as err:  # noqa: BLE001 - reported in the table
         outer = ("-", f"raises {type(err).__name__}")
     to = time.process_time() - t0

@@ -577,9 +577,11 @@ def _lp_redundancy(i, A_lp, b_lp, b, Ae, be, tol: Tolerance):
 
 
 # Sets with more rows than these (and no equalities) decide a row's redundancy by constraint
-# generation over a working set of rows first (:func:`_lp_redundancy_working`).
-_WORKING_MIN_ROWS = 400
-_WORKING_ROWS_PER_DIM = 20
+# generation over a working set of rows first (:func:`_lp_redundancy_working`). Measured on
+# O∞ of spring-mass chains: 7500 rows in 40-D gain (the LP over all rows costs 25 ms), 1300
+# rows in 40-D lose (working sets of 300-500 rows cost as much, and more often need HiGHS).
+_WORKING_MIN_ROWS = 2000
+_WORKING_ROWS_PER_DIM = 50
 _UNDECIDED = object()
 
 

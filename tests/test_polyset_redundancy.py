@@ -171,9 +171,12 @@ def test_a_near_parallel_copy_is_merged_only_when_nothing_beyond_the_tolerance_i
 
 
 def test_constraint_generation_decides_redundancy_like_the_lp_over_all_rows(monkeypatch):
-    """A 6-D set with 520 rows (many redundant): the working-set LPs (used above 400 rows)
-    keep exactly the rows the LP over all rows keeps."""
+    """A 6-D set with 520 rows (many redundant), the working-set LPs switched on from 400
+    rows: they keep exactly the rows the LP over all rows keeps."""
     import polyset.redundancy as red
+
+    monkeypatch.setattr(red, "_WORKING_MIN_ROWS", 400)
+    monkeypatch.setattr(red, "_WORKING_ROWS_PER_DIM", 20)
 
     rng = np.random.default_rng(3)
     N = rng.normal(size=(520, 6))
