@@ -252,6 +252,19 @@ def test_batched_qp_answers_inactive_rows_without_the_solver_and_active_rows_wit
             if r1.feasible:
                 assert np.allclose(rb.u_pred, r1.u_pred, rtol=0, atol=1e-10)
                 assert rb.value == pytest.approx(r1.value, rel=1e-10, abs=1e-12)
+    # per-row offsets: the QP's own offsets on every row give the same answers; a wrong
+    # shape is a typed error
+    from mpcverify.errors import DimensionError
+    from mpcverify.sets import horizon_constraints
+
+    G, E, w = horizon_constraints(SUBS["x"], mpc.Xf, N)
+    qp, X0 = CondensedQP(mpc.H, G, w, E), mpc.Xf.sample(20, 7) * 1.2
+    F = np.einsum("ij,kj->ki", mpc.F, X0)
+    own = qp.solve_many(X0, F)
+    again = qp.solve_many(X0, F, offsets=np.tile(w, (len(X0), 1)))
+    assert own[2] == again[2] and np.allclose(own[0], again[0], atol=1e-12)
+    with pytest.raises(DimensionError):
+        qp.solve_many(X0, F, offsets=np.zeros((len(X0), len(w) + 1)))
 
 
 def test_target_workspace_reused_across_references_and_disturbances_gives_fresh_targets():
