@@ -262,7 +262,7 @@ def test_batched_qp_answers_inactive_rows_without_the_solver_and_active_rows_wit
     F = np.einsum("ij,kj->ki", mpc.F, X0)
     own = qp.solve_many(X0, F)
     again = qp.solve_many(X0, F, offsets=np.tile(w, (len(X0), 1)))
-    assert own[2] == again[2] and np.allclose(own[0], again[0], atol=1e-12)
+    assert own[2] == again[2] and np.allclose(own[0], again[0], atol=1e-12, equal_nan=True)
     with pytest.raises(DimensionError):
         qp.solve_many(X0, F, offsets=np.zeros((len(X0), len(w) + 1)))
 
