@@ -1,4 +1,4 @@
-"""Nonlinear MPC of the full 12-state quadcopter (CasADi, multiple shooting, SQP).
+"""Nonlinear MPC of the full 12-state quadcopter (CasADi, multiple shooting, FATROP).
 
 Problem at state ``x`` with target ``(x_s, u_s)`` (hover at the reference position and yaw)::
 
@@ -13,11 +13,16 @@ Allgöwer (1998) whose ingredients :mod:`mpcverify.nonlinear_terminal` certifies
 (:func:`terminal_design`). The prediction uses the smooth (unsaturated) model: the input
 bounds keep commands in the rotor range, where it equals the saturated plant.
 
-Solver (chosen by measurement, ``bench/bench_nmpc.py``): CasADi ``sqpmethod`` with exact
-Hessians and its bundled sparse active-set QP solver ``qrqp`` on the multiple-shooting
-problem (variables ordered stage by stage), warm-started from the previous solution shifted
-by one stage, primal and dual. A solve that does not succeed is retried once with IPOPT
-(exact Hessians, ``tol`` 1e-8) from the same guess. Outcomes are mapped explicitly:
+Solver (chosen by measurement, ``bench/bench_nmpc.py``): FATROP (Vanroye et al., 2023), an
+interior-point NLP solver that factorizes the KKT system by a Riccati recursion over the
+stages, with exact Hessians, on the multiple-shooting problem in stage order
+(:class:`StageStructure`), warm-started from the previous solution shifted by one stage;
+optionally with the NLP's functions compiled to C (``compiled=True``,
+:func:`compiled_nlpsol`). ``solver="sqpmethod"`` (exact-Hessian SQP with a QP solver,
+``qrqp`` by default) and ``"ipopt"`` remain available. A solve that does not succeed, or whose
+answer does not re-verify on the model, is retried once with IPOPT (exact Hessians, ``tol``
+1e-8). The solver's bounds are backed off (:data:`TERMINAL_BACKOFF`, :data:`ROW_BACKOFF`) so
+that interior-point answers verify against the true ones. Outcomes are mapped explicitly:
 
 ``Solve_Succeeded``                 feasible; the answer is re-verified (inputs in bounds,
                                     the predicted trajectory re-simulated, the terminal and
@@ -46,13 +51,14 @@ SEED_Q = np.diag([0, 0, 0, 0, 0, 1, 0, 0, 0, 100, 100, 10000.0])
 SEED_R = 3 * np.eye(4)
 INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
 # Back-offs of the solver's bounds (relative). An interior-point answer at tol 1e-8 meets its
-# bounds only to about the tolerance, and re-simulating its inputs moves x_N by the gap
-# residuals: measured V_f(x_N) up to 3e-5 alpha above alpha on the re-simulation when the
-# terminal constraint is active. The solver therefore imposes V_f(x_N) <= alpha (1 - 1e-4) and
-# H x <= h - 1e-6 max(1, |h|); the answer is then verified against alpha and h. Omega of a
-# smaller level is inside Omega_alpha and inherits its certificate (V_f decreases on all of
+# bounds and its gap rows only to about the tolerance, and re-simulating its inputs on the
+# model moves x_N by the accumulated gap residuals: measured, in the 1000-trajectory campaign,
+# V_f(x_N) on the re-simulation up to 1.1e-4 alpha above the solver's own V_f(x_N) when the
+# terminal constraint is active. The solver therefore imposes V_f(x_N) <= alpha (1 - 1e-3)
+# and H x <= h - 1e-6 max(1, |h|); the answer is then verified against alpha and h. Omega of
+# a smaller level is inside Omega_alpha and inherits its certificate (V_f decreases on all of
 # Omega_alpha), so nothing the terminal ingredients guarantee is lost.
-TERMINAL_BACKOFF = 1e-4
+TERMINAL_BACKOFF = 1e-3
 ROW_BACKOFF = 1e-6
 INTERRUPT_STATUSES = ("User_Requested_Stop", "user_interrupt")
 
@@ -122,8 +128,9 @@ def _solver_options(solver: str, qpsol: str, structure: StageStructure, max_iter
     st = structure
     shape = {"N": st.N, "nx": list(st.nx), "nu": list(st.nu), "ng": list(st.ng)}
     if solver == "ipopt":
+        # constr_viol_tol: IPOPT's default 1e-4 (absolute) lets answers miss the terminal level
         return {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-8,
-                "ipopt.max_iter": max_iter or 500}
+                "ipopt.constr_viol_tol": 1e-9, "ipopt.max_iter": max_iter or 500}
     if solver == "fatrop":
         # mu_init 1e-4: the warm start is close to the solution (measured: 5.6 instead of 7.9
         # iterations along the path). No boolean option is set: with one (even
@@ -344,30 +351,39 @@ class NonlinearMPC:
         if lam_x is not None:
             warm.update(lam_x0=lam_x, lam_g0=lam_g)
         sol, status, ok, used = self._call(self._solver, warm)
-        if (not ok and self.fallback and self.solver_name != "ipopt"
-                and status not in INFEASIBLE_STATUSES):
+        checked = self._verified(sol, x, xs) if sol is not None and ok else None
+        if ((checked is None or checked[3]["violations"]) and self.fallback
+                and self.solver_name != "ipopt" and status not in INFEASIBLE_STATUSES):
+            # the solver failed, or its answer did not verify on the model: IPOPT, cold duals
+            first = status if not ok else "verification_failed"
             sol, status, ok, used = self._call(self._fallback_solver(), args)
-            used = "ipopt (fallback)"
+            used = f"ipopt (fallback after {self.solver_name}: {first})"
+            checked = self._verified(sol, x, xs) if sol is not None and ok else None
         dt = time.perf_counter() - t0
         cpu = time.process_time() - c0
         info = {"solver": used, "cpu_time": cpu}
-        if sol is None or not ok:
+        if checked is None:
             self._warm = None
             infeasible = status in INFEASIBLE_STATUSES
             return ControlResult(None, False, status, solve_time=dt, info=info,
                                  solver_failure=not infeasible)
-        wv = np.array(sol["x"], float).ravel()
-        self._warm = (wv, np.array(sol["lam_x"], float).ravel(), np.array(sol["lam_g"], float).ravel())
-        Uv = np.array([wv[16 * k + 12:16 * k + 16] for k in range(self.N)])
-        problems, Xv = self._verify(x, Uv, xs)
+        wv, Uv, Xv, problems = checked
         info.update(problems)
         if problems["violations"]:
             self._warm = None
             return ControlResult(None, False, "verification_failed", solve_time=dt, info=info,
                                  solver_failure=True)
+        self._warm = (wv, np.array(sol["lam_x"], float).ravel(), np.array(sol["lam_g"], float).ravel())
         value = float(self._cost(wv, p))
         u = np.clip(Uv[0], self.quad.p.u_min, self.quad.p.u_max)
         return ControlResult(u, True, status, value, Xv, Uv, dt, info)
+
+    def _verified(self, sol, x, xs):
+        """``(w, U, X, findings)`` of a returned solution, re-verified (:meth:`_verify`)."""
+        wv = np.array(sol["x"], float).ravel()
+        Uv = np.array([wv[16 * k + 12:16 * k + 16] for k in range(self.N)])
+        problems, Xv = self._verify(x, Uv, xs)
+        return wv, Uv, Xv, problems
 
     def _call(self, solver, args):
         try:

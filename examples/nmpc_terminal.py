@@ -46,6 +46,8 @@ def main():
     ap.add_argument("--dask", action="store_true", help="run the campaigns on a dask LocalCluster")
     ap.add_argument("--tilt", type=float, default=0.0, help="|roll|, |pitch| limit [rad] (0: none)")
     ap.add_argument("--no-flight", action="store_true")
+    ap.add_argument("--uncompiled", action="store_true",
+                    help="evaluate the NLP in CasADi's virtual machine (no C compiler needed)")
     args = ap.parse_args()
     quad = Quadcopter()
     sc = StateConstraints.box({3: (-args.tilt, args.tilt), 4: (-args.tilt, args.tilt)}) if args.tilt else None
@@ -67,7 +69,7 @@ def main():
                       f"sampled maximum: {c.details['sampled_max']:.4g}")
 
     if not args.no_flight:
-        nm = NonlinearMPC(quad, terminal=ing, state_constraints=sc)
+        nm = NonlinearMPC(quad, terminal=ing, state_constraints=sc, compiled=not args.uncompiled)
         log = fly_nmpc(quad, nm)
         m = log.metrics(quad, float("inf"))
         print(f"\n'MPC' path with the terminal set: infeasible steps {m['infeasible_steps']}, "
@@ -84,14 +86,18 @@ def main():
         client = Client(cluster)
     try:
         for term in (None, ing):
-            spec = nmpc_campaign_spec(quad, term, state_constraints=sc if term else None,
-                                      steps=args.steps)
+            cons_x = sc if term else None
+            if not args.uncompiled:   # build (or load) the compiled solver once, here
+                built = NonlinearMPC(quad, terminal=term, state_constraints=cons_x, compiled=True)
+                print(f"solver: {built.solver_label}")
+            spec = nmpc_campaign_spec(quad, term, state_constraints=cons_x, steps=args.steps,
+                                      compiled=not args.uncompiled)
             t0 = time.perf_counter()
             res = run_campaign(spec, X0, workers=args.workers, scheduler=client,
                                chunk_size=max(2, len(X0) // (8 * args.workers)), progress=True)
             print(f"\n{res.name}: {res.trajectories} trajectories x {args.steps} steps in "
                   f"{time.perf_counter() - t0:.1f} s ({'dask' if client else 'local'}, "
-                  f"{args.workers} workers)")
+                  f"{args.workers} workers); {res.steps} solves after the first of each")
             for c in CHECKS:
                 print(f"  {c:22s} {res.failures.get(c, 0):6d} failures   rate <= "
                       f"{res.upper_bound(c):.2e} (95 % upper bound)")

@@ -115,6 +115,29 @@ def test_a_solver_failure_is_never_reported_as_infeasible():
     assert camp.failures["initial_feasibility"] == 0 and camp.failures["recursive_feasibility"] == 0
 
 
+def test_an_answer_that_does_not_verify_goes_to_the_fallback_and_never_to_infeasible():
+    x = np.r_[np.zeros(9), 0.3, -0.2, 0.1]
+    for fallback in (True, False):
+        nm = NonlinearMPC(QUAD, N=10, fallback=fallback)
+        real = nm._verify
+        calls = []
+
+        def first_fails(x0, U, xs, calls=calls, real=real):
+            found, X = real(x0, U, xs)
+            calls.append(1)
+            if len(calls) == 1:   # the first answer (FATROP's) "misses" a bound on the model
+                found = {**found, "violations": ["planted: terminal constraint violated"]}
+            return found, X
+
+        nm._verify = first_fails
+        res = nm.solve(x)
+        if fallback:
+            assert res.feasible and res.info["solver"].startswith(
+                "ipopt (fallback after fatrop: verification_failed)")
+        else:
+            assert not res.feasible and res.solver_failure and res.status == "verification_failed"
+
+
 def test_state_constraints_are_kept_along_the_prediction():
     sc = StateConstraints.box({3: (-0.05, 0.05), 4: (-0.05, 0.05)})
     nm = NonlinearMPC(QUAD, N=20, state_constraints=sc)

@@ -80,7 +80,7 @@ def test_quadcopter_json_has_each_check_once_and_the_seed_claims_as_checks(quad_
     assert shifted and all(c["verdict"] == "fail" for c in shifted)
     assert all(c["subsystem"] == "z" and c["counterexample"]["x"] for c in shifted)
     # the NMPC is judged by its own constraints only (rotor limits), with no tilt check
-    nmpc = {c["assumption"] for c in data["checks"] if c["design"] == "NMPC"}
+    nmpc = {c["assumption"] for c in data["checks"] if c["design"] == "nmpc"}
     assert "path.rotor_limits" in nmpc and "path.tilt_limits" not in nmpc
     # the stdout table and the JSON agree
     rows = [ln.split() for ln in r.stdout.splitlines()]

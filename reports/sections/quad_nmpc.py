@@ -35,7 +35,7 @@ class NMPCFlight(Section):
         self.metrics = self.log.metrics(quad, float("inf"))
         # the seed keeps only the rotor limits for its NMPC and drops the angle limits on purpose
         flight_checks(self, self.log, qc.state_names, qc.state_units, qc.input_names,
-                      self.u_limits, None, "NMPC")
+                      self.u_limits, None, "nmpc")   # the design id of its campaign too
 
     def data(self) -> dict:
         return {"duration_s": self.duration, "metrics": self.metrics,

@@ -98,6 +98,9 @@ class NMPCTerminal(Section):
         self.metrics = self.log.metrics(quad, float("inf"))
         flight_checks(self, self.log, qc.state_names, qc.state_units, qc.input_names,
                       self.u_limits, tilt, "nmpc_terminal")
+        seed = ctx.results.get("nmpc")   # the seed NMPC's flight, judged by the same checks
+        self.seed_entries = {} if seed is None else {e.assumption: e for e in seed.entries}
+        self.workers = ctx.workers
         total = ctx.samples if ctx.samples_override is None else ctx.samples_override
         n = max(1, int(round(qc.nmpc_campaign_share * total)))
         steps = qc.nmpc_quick_campaign_steps if ctx.quick else qc.nmpc_campaign_steps
@@ -115,12 +118,34 @@ class NMPCTerminal(Section):
             self.campaigns.append((label, camp))
             ctx.log(f"  NMPC campaign {label}: {n} x {steps} steps in {camp.seconds:.1f} s")
 
+    def side_by_side(self) -> list[list[str]]:
+        """One row per check, the seed NMPC beside the NMPC with terminal set (verdict and
+        relative margin); a check the seed's design does not have says so."""
+        own = {e.assumption: e for e in self.entries if e.design == "nmpc_terminal"}
+        seed = {**self.seed_entries,
+                **{e.assumption: e for e in self.entries if e.design == "nmpc"}}
+        order = [a for a in own if not a.startswith("nmpc_campaign.")] + \
+                [a for a in own if a.startswith("nmpc_campaign.")]
+
+        def cell(e):
+            if e is None:
+                return "—"
+            return f"{e.verdict.upper()} ({num(e.check.margin, 3)})"
+
+        rows = [["check", "seed NMPC (no terminal set)", "NMPC + terminal set"]]
+        for a in order:
+            s_e = seed.get(a)
+            rows.append([a, "no terminal ingredients" if a.startswith("terminal.") and s_e is None
+                         else cell(s_e), cell(own[a])])
+        return rows
+
     def data(self) -> dict:
         ing = self.ing
         return {"alpha": ing.alpha, "epsilon": ing.epsilon, "K": ing.K, "P": ing.P,
                 "half_widths": ing.half_widths(), "design": ing.details,
                 "above_alpha": self.above.to_dict(), "duration_s": self.duration,
-                "metrics": self.metrics,
+                "metrics": self.metrics, "solver": self.solver_label,
+                "side_by_side": self.side_by_side(),
                 "campaigns": {lab: camp.to_dict() for lab, camp in self.campaigns},
                 "flight": {"t": self.log.t, "x": self.log.x, "u": self.log.u, "ref": self.log.ref}}
 
@@ -152,14 +177,21 @@ class NMPCTerminal(Section):
             doc.p(
             "The NMPC with V_f as terminal cost and Δx_N ∈ Ω_α as terminal constraint flies the "
             f"'MPC' path: largest |roll| {num(m['max_roll_rad'], 3)} rad, |pitch| "
-            f"{num(m['max_pitch_rad'], 3)} rad, RMS position error {num(m['rms_error_xyz_m'], 3)} m, "
-            f"median solve time {num(1e3 * m['median_solve_time_s'], 3)} ms (sqpmethod + qrqp). "
-            "Both NMPCs are then run in a campaign on their own prediction model from the same "
-            f"{camp0.trajectories} start states about hover, "
-            f"{camp0.settings.get('steps_per_trajectory')} steps each: recursive feasibility "
-            "and the decrease V(x⁺) − V(x) ≤ −ℓ of the optimal value, which the terminal "
-            "ingredients imply and the seed's design has no reason to satisfy. Failure counts "
-            "with their one-sided 95 % Clopper–Pearson bounds:"),
+            f"{num(m['max_pitch_rad'], 3)} rad, RMS position error {num(m['rms_error_xyz_m'], 3)} m; "
+            f"solver {self.solver_label}, solve time (wall, this run) median "
+            f"{num(1e3 * m['median_solve_time_s'], 3)} ms, worst "
+            f"{num(1e3 * m['max_solve_time_s'], 3)} ms. Both NMPCs are then run in a campaign on "
+            f"their own prediction model from the same {camp0.trajectories} start states about "
+            f"hover, {camp0.settings.get('steps_per_trajectory')} steps each ("
+            + "; ".join(f"{lab}: {num(c.seconds, 3)} s" for lab, c in self.campaigns)
+            + f" wall with {self.workers} worker{'s' if self.workers > 1 else ''}): recursive "
+            "feasibility and the decrease V(x⁺) − V(x) ≤ −ℓ of the optimal value, which the "
+            "terminal ingredients imply and the seed's design has no reason to satisfy. A solve "
+            "that fails (after the IPOPT fallback) is a solver failure, never an infeasibility. "
+            "Verdicts side by side (margin, in the check's units, in brackets):"),
+            doc.table(self.side_by_side(), [3.2, 2.4, 2.4], font_size=6.5),
+            doc.p("Failure counts with their one-sided 95 % Clopper–Pearson upper bounds on the "
+                  "failure probability:"),
             campaign_table(doc, self.campaigns),
             doc.figure(a, "NMPC with terminal set: 3-D path and reference, positions, rotor "
                           "commands with the rotor limits."),
