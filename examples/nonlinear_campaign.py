@@ -69,6 +69,8 @@ def robust(n: int) -> None:
         print(f"{res.name}: {res.trajectories} trajectories x 50 steps in "
               f"{time.perf_counter() - t0:.1f} s")
         for c in CHECKS:
+            if c in res.settings.get("skip", ()):
+                continue  # not judged: the value decrease is not part of the robust claim
             print(f"  {c:22s} {res.failures.get(c, 0):6d} failures   rate <= "
                   f"{res.upper_bound(c):.2e} (95 % upper bound)")
 
