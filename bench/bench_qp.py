@@ -95,7 +95,8 @@ def main(samples: int = 2000):
         r = nm.solve(xk, mpc_reference(k * 0.2))
         ts.append(r.solve_time)
         xk = quad.step(xk, r.u if r.feasible else np.full(4, quad.p.hover_input))
-    print(f"  NMPC (N = 20, IPOPT)       : median {statistics.median(ts) * 1e3:.1f} ms/solve over 40 steps")
+    print(f"  NMPC (N = 20, {nm.solver_label}): median {statistics.median(ts) * 1e3:.1f} ms/solve "
+          "(wall) over 40 steps")
 
 
 if __name__ == "__main__":
