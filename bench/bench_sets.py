@@ -444,34 +444,35 @@ def bench_oinf(ns, cap: float):
     table(rows, ["n", "facets", "index", "polyset CPU s", *OINF_PEERS])
 
 
-def mrpi_qhull(Acl, W: Polytope, s: int, alpha: float):
-    """F(α, s) by a Qhull loop: V <- hull vertices of (V ⊕ A^i vert W), then scaled."""
-    from scipy.spatial import ConvexHull
-
+def _mrpi_vertex_loop(Acl, W: Polytope, s: int, alpha: float, reduce):
+    """F(α, s) through its vertices: V <- reduce(V ⊕ A^i vert W) for i = 1 … s-1, then scaled
+    by 1/(1 - α); ``reduce`` keeps the extreme points of a point set (the peer's hull)."""
     VW = W.vertices
     V = VW.copy()
     Ai = np.eye(len(Acl))
     for _ in range(1, s):
         Ai = Ai @ Acl
-        S = (V[:, None, :] + (VW @ Ai.T)[None, :, :]).reshape(-1, V.shape[1])
-        V = S[ConvexHull(S).vertices]
+        V = reduce((V[:, None, :] + (VW @ Ai.T)[None, :, :]).reshape(-1, V.shape[1]))
     return V / (1.0 - alpha)
+
+
+def mrpi_qhull(Acl, W: Polytope, s: int, alpha: float):
+    """F(α, s) by a Qhull loop: V <- hull vertices of (V ⊕ A^i vert W), then scaled."""
+    from scipy.spatial import ConvexHull
+
+    return _mrpi_vertex_loop(Acl, W, s, alpha, lambda S: S[ConvexHull(S).vertices])
 
 
 def mrpi_cdd(Acl, W: Polytope, s: int, alpha: float):
     """F(α, s) by a cdd loop: V <- cdd's irredundant generators of (V ⊕ A^i vert W)."""
     import cdd
 
-    VW = W.vertices
-    V = VW.copy()
-    Ai = np.eye(len(Acl))
-    for _ in range(1, s):
-        Ai = Ai @ Acl
-        S = (V[:, None, :] + (VW @ Ai.T)[None, :, :]).reshape(-1, V.shape[1])
+    def generators(S):
         mat = cdd.matrix_from_array(np.c_[np.ones(len(S)), S], rep_type=cdd.RepType.GENERATOR)
         cdd.matrix_canonicalize(mat)
-        V = np.array(mat.array).reshape(-1, S.shape[1] + 1)[:, 1:]
-    return V / (1.0 - alpha)
+        return np.array(mat.array).reshape(-1, S.shape[1] + 1)[:, 1:]
+
+    return _mrpi_vertex_loop(Acl, W, s, alpha, generators)
 
 
 def mrpi_ampyc(Acl, W: Polytope, eps: float):

@@ -152,15 +152,20 @@ def test_merged_campaign_states_its_region_and_its_bound():
         start_states({"x": None}, 3)
 
 
-def test_nonlinear_campaign_is_identical_on_a_dask_cluster_and_in_one_process():
+def run_locally_and_on_dask(spec, X0, chunk_size):
+    """The campaign in this process and on a one-worker dask LocalCluster (processes)."""
     from dask.distributed import Client, LocalCluster
 
-    X0 = start_states(start_region(TUNING, "larger", "textbook", 1.5), 12, seed=5)
-    spec = merged_campaign_spec(TUNING, "textbook", steps=10)
-    local = run_campaign(spec, X0, chunk_size=6)
+    local = run_campaign(spec, X0, chunk_size=chunk_size)
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
-        dist = run_campaign(spec, X0, chunk_size=6, scheduler=client)
+        return local, run_campaign(spec, X0, chunk_size=chunk_size, scheduler=client)
+
+
+def test_nonlinear_campaign_is_identical_on_a_dask_cluster_and_in_one_process():
+    X0 = start_states(start_region(TUNING, "larger", "textbook", 1.5), 12, seed=5)
+    spec = merged_campaign_spec(TUNING, "textbook", steps=10)
+    local, dist = run_locally_and_on_dask(spec, X0, chunk_size=6)
     assert dist.failures == local.failures and dist.worst_margins == local.worst_margins
     assert dist.counterexamples == local.counterexamples
 
@@ -283,18 +288,13 @@ def test_robust_design_in_its_certified_region_has_no_failure_on_the_nonlinear_p
 
 def test_offset_free_campaign_is_identical_on_a_dask_cluster_and_in_one_process():
     """The stateful lockstep campaign (one observer per trajectory) under the rotor bias."""
-    from dask.distributed import Client, LocalCluster
-
     t = builtin_tunings()
     X0 = start_states(start_region(TUNING, "terminal", "textbook"), 8, seed=6)
     spec = merged_campaign_spec(TUNING, "textbook", steps=10, bias=np.full(4, -0.1),
                                 check_lyapunov=False,
                                 make_controller=partial(merged_offset_free, t["regulator"],
                                                         t["tracking"]))
-    local = run_campaign(spec, X0, chunk_size=4)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
-        dist = run_campaign(spec, X0, chunk_size=4, scheduler=client)
+    local, dist = run_locally_and_on_dask(spec, X0, chunk_size=4)
     assert dist.failures == local.failures and dist.steps == local.steps
     assert dist.worst_margins == local.worst_margins
     assert dist.counterexamples == local.counterexamples
