@@ -9,7 +9,6 @@ test could see. Slow (about three minutes): ``MPCVERIFY_SLOW=1``.
 import json
 import subprocess
 import sys
-from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -62,7 +61,8 @@ def test_full_report_runs_every_campaign_at_the_requested_size(full_report):
     sections = data["sections"]
     sizes = {f"campaigns/{k}": c["trajectories"] for k, c in sections["campaigns"].items()}
     sizes |= {f"nonlinear/{k}": c["trajectories"] for k, c in sections["nonlinear_campaigns"].items()}
-    sizes["robust"] = sections["robust_design"]["campaign"]["trajectories"]
+    sizes |= {f"robust/{k}": c["trajectories"] for k, c in sections["robust_design"]["campaigns"].items()}
+    assert {"robust/certified", "robust/larger"} <= set(sizes)
     assert set(sizes.values()) == {SAMPLES}, sizes
     from reports.config import load_config
 
@@ -74,8 +74,15 @@ def test_full_report_runs_every_campaign_at_the_requested_size(full_report):
 def test_full_report_certifies_the_robust_design_and_the_nmpc_terminal_ingredients(full_report):
     _, out = full_report
     data = json.loads((out / "report.json").read_text())
-    verdicts = Counter((c["section"], c["verdict"]) for c in data["checks"])
-    assert verdicts[("robust_design", "fail")] == 0 and verdicts[("robust_design", "pass")] > 20
+    robust = [c for c in data["checks"] if c["section"] == "robust_design"]
+    # the certificate and the certified region's campaign pass; beyond it (the larger region)
+    # the robust MPCs have no answer at most start states: a finding, not a contradiction
+    certified = [c for c in robust if c.get("case") != "larger_region"]
+    assert len(certified) > 20 and {c["verdict"] for c in certified} == {"pass"}, [
+        (c["id"], c["verdict"]) for c in certified if c["verdict"] != "pass"]
+    larger = {c["id"]: c["verdict"] for c in robust if c.get("case") == "larger_region"}
+    assert set(larger.values()) <= {"pass", "fail", "inconclusive"}
+    assert all(v != "fail" for k, v in larger.items() if not k.endswith("initial_feasibility"))
     certificate = {c["id"]: c["verdict"] for c in data["checks"]
                    if c["section"] == "nmpc_terminal" and ".terminal." in c["id"]}
     assert {"nmpc_terminal.terminal.input_admissible",
