@@ -174,12 +174,58 @@ def check_scheduler(address: str) -> str:
 
 # --------------------------------------------------------------------------- output
 
-def _table(checks) -> str:
+def _value_text(value, names=None) -> str:
+    """A counterexample entry on one line: numbers to 4 significant digits, a vector with its
+    names when it has one per entry."""
+    import numpy as np
+
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return str(value)
+    if isinstance(value, (int, float, np.number)):
+        return f"{float(value):.4g}" if not float(value).is_integer() else str(int(value))
+    try:
+        arr = np.asarray(value, float).ravel()
+    except (TypeError, ValueError):
+        return str(value)
+    if names is not None and len(names) == arr.size:
+        return "[" + ", ".join(f"{n} = {a:.4g}" for n, a in zip(names, arr)) + "]"
+    return "[" + ", ".join(f"{a:.4g}" for a in arr[:12]) + (", …" if arr.size > 12 else "") + "]"
+
+
+_STATE_KEYS = ("x", "x0", "x_next", "initial_state", "state", "next_state")
+_INPUT_KEYS = ("u", "input")
+
+
+def _why_line(check, notes: dict, width: int = 220) -> str:
+    """Under a failing or inconclusive row: its counterexample (in the config's state and
+    input names), else the reason it is inconclusive."""
+    cex = check.counterexample
+    if not cex:
+        reason = check.details.get("reason") if isinstance(check.details, dict) else None
+        return f"    why: {reason}"[:width] if reason else ""
+    parts = []
+    for k, v in cex.items():
+        if k in ("check", "confirmed", "replayed", "trajectory") or v is True:
+            continue
+        names = (notes.get("state_names") if k in _STATE_KEYS else
+                 notes.get("input_names") if k in _INPUT_KEYS else None)
+        parts.append(f"{k}: {_value_text(v, names)}")
+    text = "    counterexample: " + "; ".join(parts)
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
+def _table(checks, annotations=None) -> str:
+    """The verdict table; under each failing or inconclusive row, its counterexample or why."""
     order = {"fail": 0, "inconclusive": 1, "pass": 2}
+    notes = dict(annotations or {})
     lines = [f"{'verdict':<13} {'subsystem':<11} {'check':<48} {'margin':>11} {'tol':>8}"]
     for c in sorted(checks, key=lambda c: (order[c.verdict], c.subsystem, c.id)):
         lines.append(f"{c.verdict.upper():<13} {c.subsystem:<11} {c.id:<48} {c.margin:>11.4g} "
                      f"{c.tolerance:>8.1e}")
+        if c.verdict != "pass":
+            why = _why_line(c, notes.get((c.subsystem, c.id), {}))
+            if why:
+                lines.append(why)
     return "\n".join(lines)
 
 
@@ -362,7 +408,8 @@ def _analyse(args, cfg, outputs, scheduler, run_id) -> int:
         if outputs:
             _write_documents({outputs[0]: results}, run_id)
     shown = results.failures() if args.failures_only else results.checks
-    print(_table(shown))
+    print(_table(shown, {(c.subsystem, c.id): a for c, a in zip(results.checks,
+                                                                results.annotations)}))
     if args.failures_only:
         print(f"({results.counts['pass']} passing checks not shown)")
     print(f"\n{_summary(results, seconds)}")

@@ -52,6 +52,12 @@ def test_check_fails_on_a_faulty_design_and_the_json_matches_the_table(tmp_path)
             assert line.split()[2] in failing
     cex = next(c for c in data["checks"] if c["id"] == "seed.terminal.lyapunov_decrease")
     assert cex["counterexample"]["x"] and cex["margin"] < 0
+    # a CI log shows the counterexample under its row, in the config's state names
+    lines = r.stdout.splitlines()
+    row = next(i for i, ln in enumerate(lines) if "seed.terminal.lyapunov_decrease" in ln)
+    x = cex["counterexample"]["x"]
+    assert lines[row + 1].startswith("    counterexample: x: [x1 = ")
+    assert f"x1 = {x[0]:.4g}, x2 = {x[1]:.4g}]" in lines[row + 1]
 
 
 BAD_CONFIGS = [

@@ -56,8 +56,8 @@ def criterion_text(settings: dict, Ts=None, entries=()) -> str:
     tol = settings.get("convergence_tol")
     steps = settings.get("steps_per_trajectory")
     when = f"after {steps} steps" + (f" ({num(steps * Ts)} s)" if Ts and steps else "")
-    return (f"|x_T − x_s|∞ ≤ {num(tol)} · max(|x_0 − x_s|∞, 10⁻³) {when}" if tol is not None
-            else f"as configured {when}")
+    return (f"|x_T,i − x_s,i| ≤ {num(tol)} · r_i per state {when} (r_i the width of X, else "
+            "the spread of the start states)" if tol is not None else f"as configured {when}")
 
 
 def make_mpc(system, Q, R, N, variant, Xf):

@@ -27,10 +27,18 @@ TERMINAL_EXPLANATIONS = {
 }
 
 
+#: The fix of a failing decrease of the NMPC's optimal value: the ingredients that imply it
+#: (the linear designs' "use the DARE solution P" does not apply to an NMPC).
+NMPC_DECREASE_FIX = ("give the NMPC certified terminal ingredients: terminal cost V_f and "
+                     "terminal set Ω_α (the NMPC with terminal set of this section)")
+
+
 def _campaign_explanations():
     return {k.replace("campaign.", "nmpc_campaign."): Explanation(
         v.title.replace("campaign:", "NMPC campaign:"), v.margin_units,
-        v.consequence + " (NMPC, nominal model)", v.fix) for k, v in CAMPAIGN_EXPLANATIONS.items()}
+        v.consequence + " (NMPC, nominal model)",
+        NMPC_DECREASE_FIX if k.endswith(("lyapunov_decrease", "value_decrease")) else v.fix)
+        for k, v in CAMPAIGN_EXPLANATIONS.items()}
 
 
 @register
@@ -165,14 +173,21 @@ class NMPCTerminal(Section):
             "(1998; Rawlings, Mayne & Diehl 2017, §2.5.5) are built at hover for the RK4 model: "
             "κ(x) = u_s − K Δx (LQR gain of the linearization with the NMPC's Q, R), "
             f"V_f = Δx'PΔx with A_K'PA_K − (1 − ε)P = −(Q + K'RK), ε = {num(ing.epsilon, 3)}, and "
-            f"Ω_α = {{V_f ≤ α}} with α = {num(ing.alpha, 4)}, the largest value the bound "
-            f"certifies ({ing.details.get('limited_by')}; the rotor limits alone would allow "
+            f"Ω_α = {{V_f ≤ α}} with α = {num(ing.alpha, 4)}, "
+            + ("the largest value the bound certifies"
+               if above.verdict != "pass" else
+               "a value the bound certifies (not the largest: the bound certifies 1.1 α as well; "
+               "--quick bisects coarsely, a full run finds a larger α)")
+            + f" ({ing.details.get('limited_by')}; the rotor limits alone would allow "
             f"α = {num(ing.details.get('alpha_constraints'), 4)}). The bound is rigorous: "
             "interval enclosures of the closed loop's second derivatives over a box cover of "
             "Ω_α bound the nonlinear remainder, and the linear part contributes −ε V_f. Beside "
             f"it, sampling finds at most D/V_f = {num(dec.details.get('sampled_max'), 3)} "
-            f"(bound {num(dec.details.get('rigorous_upper'), 3)}). At 1.1 α the verdict is "
-            f"{above.verdict}: {above.details.get('reason') or 'see the findings'}. "
+            f"(bound {num(dec.details.get('rigorous_upper'), 3)}). At 1.1 α the decrease "
+            f"condition is {above.verdict} (rigorous bound "
+            f"{num(above.details.get('rigorous_upper'), 3)}, sampled "
+            f"{num(above.details.get('sampled_max'), 3)}"
+            + (f"; {above.details['reason']}" if above.details.get("reason") else "") + "). "
             f"The region's half-widths: {widths}."),
             doc.p(
             "The NMPC with V_f as terminal cost and Δx_N ∈ Ω_α as terminal constraint flies the "

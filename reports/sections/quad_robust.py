@@ -359,7 +359,7 @@ class RobustDesign(Section):
             "the certified ones (a failure of theirs would contradict the certificate). "
             + claim + " Convergence is not part of the claim "
             "(a persistent disturbance keeps the state near, not at, the target); criterion: "
-            f"{esc(criterion_text(cert.settings, self.Ts))}."),
+            f"{esc(criterion_text(cert.settings, self.Ts, self.entries))}."),
             campaign_table(doc, [("robust, certified region", cert),
                                  (f"robust, larger region (box × {num(self.larger_scale)}; "
                                   "certified only where feasible)", larger)]),
