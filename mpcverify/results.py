@@ -120,10 +120,17 @@ class CheckResult:
 
 
 def _short(v) -> str:
+    """A counterexample value in a message: booleans, integers and strings as they are,
+    numbers to 6 significant digits (small values keep their digits), arrays element-wise."""
+    if v is None or isinstance(v, (bool, np.bool_, str, int, np.integer)):
+        return str(v)
     try:
-        return str(np.round(np.asarray(v, float), 6).tolist())
+        arr = np.asarray(v, float)
     except (TypeError, ValueError):
         return str(v)
+    if arr.ndim == 0:
+        return f"{float(arr):.6g}"
+    return "[" + ", ".join(f"{a:.6g}" for a in arr.ravel()) + "]"
 
 
 def verdict_from_margin(margin: float, tolerance: float, violation_confirmed: bool | None = True,

@@ -117,3 +117,19 @@ def test_reference_range_is_certified_for_every_target_or_refuted_at_its_end():
     assert bad.verdict == "fail"
     assert bad.counterexample["reference"] == 5.0
     assert bad.margin == pytest.approx(reach - 5.0, abs=1e-9)
+
+
+def test_a_failure_message_keeps_integers_booleans_and_small_numbers_as_they_are():
+    """What a user's CI log shows: ``step = 3``, not ``3.0``; a 1e-9 violation keeps its
+    digits instead of rounding to 0; the campaign's name is quoted once."""
+    from mpcverify.results import CheckResult
+
+    c = CheckResult("campaign.state_constraints", "plant", "fail", -1e-9, 1e-12,
+                    {"step": 3, "confirmed": True, "x": [1e-9, 2.5], "quantity": "x1"}, {})
+    text = c.describe()
+    assert "step = 3," in text and "confirmed = True" in text
+    assert "x = [1e-09, 2.5]" in text and "quantity = x1" in text
+    with pytest.raises(VerificationFailure, match=r"^terminal ingredients: 1 condition"):
+        from mpcverify.testing import assert_checks_pass
+
+        assert_checks_pass([c], "terminal ingredients")
