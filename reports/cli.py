@@ -133,9 +133,9 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="certificates and campaigns -> table + exit code")
     common(c)
     c.add_argument("--json", default=None, help="write all results as JSON")
-    s = sub.add_parser("sets", help="terminal and feasible sets -> JSON")
+    s = sub.add_parser("sets", help="terminal and feasible sets -> summary (+ JSON)")
     s.add_argument("config", help="TOML design file")
-    s.add_argument("--json", required=True, help="output file")
+    s.add_argument("--json", default=None, help="write the sets (H-representations) as JSON")
     common(s, analysis=False)
     return p
 
@@ -367,7 +367,7 @@ def _run(args) -> int:
     with worker_pool(workers), (OutputLock(outputs[0], outputs[1:]) if outputs
                                 else contextlib.nullcontext()):
         if args.command == "sets":
-            return _sets(cfg, outputs[0], run_id)
+            return _sets(cfg, outputs[0] if outputs else None, run_id)
         return _analyse(args, cfg, outputs, scheduler, run_id)
 
 
@@ -453,7 +453,8 @@ def _write_report(res, outputs, run_id, results_document):
     return written["doc"]
 
 
-def _sets(cfg, path: Path, run_id: str) -> int:
+def _sets(cfg, path: Path | None, run_id: str) -> int:
+    """O∞ and X_N of every subsystem: a summary on stderr, the sets as JSON in ``path``."""
     from mpcverify.lqr import lqr
     from mpcverify.results import Results
     from mpcverify.sets import controllable_set, lqr_terminal_set
@@ -472,7 +473,9 @@ def _sets(cfg, path: Path, run_id: str) -> int:
         _log(f"{spec.name}: facets per step {feas.details['facets']}")
         try:
             vol = volume(feas.set)
-            _log(f"{spec.name}: volume of K_{feas.iterations} {vol.describe()}")
+            units = "·".join(spec.state_units) if all(spec.state_units or ("",)) else ""
+            _log(f"{spec.name}: volume of K_{feas.iterations} {vol.describe()}"
+                 + (f"; in {units}" if units else ""))
             measured = {"volume": vol.value, "volume_error": vol.error, "volume_method": vol.method}
         except PolysetError as exc:  # say why; never print a number that was not computed
             _log(f"{spec.name}: volume of K_{feas.iterations} not computed "
@@ -482,7 +485,8 @@ def _sets(cfg, path: Path, run_id: str) -> int:
             term.to_dict() | {"name": "terminal_set"},
             feas.to_dict() | {"name": "feasible_set", "horizon": spec.N} | measured]}
     meta = {"name": cfg.name, "config": cfg.path, "command": "sets"}
-    _write_documents({path: Results((), meta, {"subsystems": subsystems}, run_id)}, run_id)
+    if path is not None:
+        _write_documents({path: Results((), meta, {"subsystems": subsystems}, run_id)}, run_id)
     return EXIT_PASS
 
 

@@ -107,6 +107,17 @@ def test_sets_command_writes_minimal_sets(tmp_path):
     assert "volume of K_" in r.stderr + r.stdout
 
 
+def test_sets_command_without_json_prints_the_summary_and_writes_nothing(tmp_path):
+    cfg = tmp_path / "carts.toml"
+    cfg.write_text(DI.read_text().replace('name = "double_integrator"',
+                                          'name = "double_integrator"\nstate_units = ["m", "m/s"]'))
+    r = run("sets", str(cfg), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "computed exactly" in r.stderr and "facets per step" in r.stderr
+    assert "; in m·m/s" in r.stderr   # the volume's units, from the config's state units
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["carts.toml"]
+
+
 # --------------------------------------------------------------------------------------------
 # The command line and files (issue 12): every bad input is exit 2 with a one-line message and
 # no traceback, found before any analysis; outputs of a run replace the old pair together.
