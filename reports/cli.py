@@ -99,7 +99,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Compute invariant and feasible sets of an MPC design, check its terminal "
                     "ingredients, run closed-loop campaigns, and report what holds and what "
                     "does not (with counterexamples).",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False,
         epilog="Without CONFIG the built-in quadcopter case is used; examples/ holds configs.\n"
                "Exit codes: 0 all checks pass, 1 a check fails or is inconclusive, 2 usage or "
                "input error,\n3 internal error, 130 interrupted.")
@@ -126,14 +126,14 @@ def _parser() -> argparse.ArgumentParser:
         g.add_argument("--scheduler", default=None,
                        help="dask scheduler address for campaigns, e.g. tcp://host:8786")
 
-    r = sub.add_parser("report", help="full analysis -> PDF + JSON; exits by the verdict")
+    r = sub.add_parser("report", allow_abbrev=False, help="full analysis -> PDF + JSON; exits by the verdict")
     common(r)
     r.add_argument("--out", default="report.pdf",
                    help="PDF path, ending in .pdf (the JSON is written beside it: report.json)")
-    c = sub.add_parser("check", help="certificates and campaigns -> table + exit code")
+    c = sub.add_parser("check", allow_abbrev=False, help="certificates and campaigns -> table + exit code")
     common(c)
     c.add_argument("--json", default=None, help="write all results as JSON")
-    s = sub.add_parser("sets", help="terminal and feasible sets -> summary (+ JSON)")
+    s = sub.add_parser("sets", allow_abbrev=False, help="terminal and feasible sets -> summary (+ JSON)")
     s.add_argument("config", help="TOML design file")
     s.add_argument("--json", default=None, help="write the sets (H-representations) as JSON")
     common(s, analysis=False)

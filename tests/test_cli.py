@@ -204,6 +204,7 @@ def test_a_directory_as_config_is_exit_2(tmp_path, capsys):
     (["--scheduler", "udp://127.0.0.1:8786"], ["unsupported protocol"]),
     (["--scheduler", "tcp://127.0.0.1:{port}"], ["cannot connect"]),
     (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], ["not allowed with"]),
+    (["--sample", "5"], ["unrecognized arguments: --sample"]),   # no silent abbreviations
 ])
 def test_bad_options_are_exit_2_before_any_analysis(tmp_path, capsys, args, words):
     args = [a.format(tmp=tmp_path, port=_free_port()) for a in args]
