@@ -914,6 +914,12 @@ class RangeBound:
     converged: bool
     reason: str
 
+    def ratio(self) -> np.ndarray:
+        """Tightness per entry: rigorous width / sampled width (1 is exact; NaN where the
+        sampled width is 0)."""
+        ws = self.sampled_upper - self.sampled_lower
+        return (self.upper - self.lower) / np.where(ws > 0, ws, np.nan)
+
 
 def enclose_range(fun: ca.Function | IntervalFunction, lower, upper, *, rtol: float = 0.05,
                   atol: float = 1e-12, max_boxes: int = 4000, batch: int = 64, samples: int = 512,

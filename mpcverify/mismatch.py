@@ -48,7 +48,16 @@ import numpy as np
 
 from polyset import Polytope
 
-from .bounds import BoxError, IntervalFunction, _down, _mul, _up, enclose_range, interval_eval
+from .bounds import (
+    BoxError,
+    IntervalFunction,
+    RangeBound,
+    _down,
+    _mul,
+    _up,
+    enclose_range,
+    interval_eval,
+)
 from .errors import DimensionError, MpcVerifyError
 
 __all__ = ["MismatchBound", "OperatingRegion", "bound_mismatch", "invariant_coordinates"]
@@ -88,25 +97,17 @@ class OperatingRegion:
 
 
 @dataclass(frozen=True)
-class MismatchBound:
-    """``lower <= w(x, v) <= upper`` over the region (rigorous, per state), and the sampled
-    extremes ``sampled_lower``/``sampled_upper`` (attained at ``argmin``/``argmax``, points
-    ``(x, v)`` a user can replay). ``remainder``: half-width of the Taylor remainder included;
-    ``invariant``: coordinates ``w`` was shown not to depend on."""
+class MismatchBound(RangeBound):
+    """A :class:`~mpcverify.bounds.RangeBound` of the mismatch ``w(x, v)`` over the region:
+    ``lower <= w <= upper`` (rigorous, per state) and the sampled extremes (attained at
+    ``argmin``/``argmax``, points ``(x, v)`` a user can replay). ``remainder``: half-width of
+    the Taylor remainder included; ``invariant``: coordinates ``w`` was shown not to depend
+    on; ``order``, ``h``: the Taylor step's order and length (s); ``region``: where it holds."""
 
-    lower: np.ndarray
-    upper: np.ndarray
-    sampled_lower: np.ndarray
-    sampled_upper: np.ndarray
-    argmin: np.ndarray
-    argmax: np.ndarray
     remainder: np.ndarray
     invariant: tuple[int, ...]
     order: int
     h: float
-    boxes: int
-    converged: bool
-    reason: str
     region: OperatingRegion
 
     def box(self, rows: Sequence[int]) -> Polytope:
@@ -114,10 +115,6 @@ class MismatchBound:
         rows = list(rows)
         return Polytope.from_box(self.lower[rows], self.upper[rows])
 
-    def ratio(self) -> np.ndarray:
-        """Tightness per state: rigorous width / sampled width (1 is exact)."""
-        ws = self.sampled_upper - self.sampled_lower
-        return (self.upper - self.lower) / np.where(ws > 0, ws, np.nan)
 
 
 def _fraction_matrix(M) -> list[list[Fraction]]:
@@ -298,6 +295,6 @@ def bound_mismatch(field: ca.Function, A, B, region: OperatingRegion, h: float, 
         W = np.array([np.asarray(plant_step(zz), float) - A @ zz[:n] - B @ zz[n:] for zz in Z])
         s_lo, s_hi = W.min(axis=0), W.max(axis=0)
         a_lo, a_hi = Z[np.argmin(W, axis=0)], Z[np.argmax(W, axis=0)]
-    return MismatchBound(lower, upper, s_lo, s_hi, a_lo, a_hi,
-                         np.maximum(np.abs(rem_lo), np.abs(rem_hi)), S, order, h, rng.boxes,
-                         rng.converged, rng.reason, region)
+    return MismatchBound(lower, upper, s_lo, s_hi, a_lo, a_hi, rng.boxes, rng.converged,
+                         rng.reason, remainder=np.maximum(np.abs(rem_lo), np.abs(rem_hi)),
+                         invariant=S, order=order, h=h, region=region)
