@@ -10,6 +10,24 @@ from .layout import num
 from .quad_nonlinear_tracking import FLIGHT_EXPLANATIONS, flight_checks
 
 
+def fly_path(section: Section, ctx: Context, nm, tilt_limit, design: str) -> None:
+    """Fly the NMPC ``nm`` along the seed's "MPC" path (the whole path; ``--quick``: its
+    first ``nmpc_quick_duration_s``), keep the log, metrics and solver on ``section`` and judge
+    the flight by :func:`flight_checks` (rotor limits, and ``tilt_limit`` when given) as
+    ``design``. ``section.u_limits`` must be set."""
+    from controllers.quadcopter import mpc_reference
+    from controllers.simulation import fly_nmpc
+
+    qc = ctx.config.quadcopter
+    section.solver_label = nm.solver_label
+    section.duration = qc.nmpc_quick_duration_s if ctx.quick else qc.path_duration_s
+    section.log = fly_nmpc(nm.quad, nm, Tf=section.duration,
+                           reference=partial(mpc_reference, Tf=qc.path_duration_s))
+    section.metrics = section.log.metrics(nm.quad, float("inf"))
+    flight_checks(section, section.log, qc.state_names, qc.state_units, qc.input_names,
+                  section.u_limits, tilt_limit, design)
+
+
 @register
 class NMPCFlight(Section):
     key = "nmpc"
@@ -20,22 +38,15 @@ class NMPCFlight(Section):
 
     def compute(self, ctx: Context) -> None:
         from controllers.nmpc import NonlinearMPC
-        from controllers.quadcopter import Quadcopter, mpc_reference
-        from controllers.simulation import fly_nmpc
+        from controllers.quadcopter import Quadcopter
 
         qc = ctx.config.quadcopter
         quad = Quadcopter()
         self.qc, self.u_limits = qc, (quad.p.u_min, quad.p.u_max)
         nm = NonlinearMPC(quad, N=qc.nmpc_N, Q=qc.nmpc_Q, R=qc.nmpc_R, h=qc.nmpc_h,
                           compiled=not ctx.quick)   # built once per machine; --quick: uncompiled
-        self.solver_label = nm.solver_label
-        self.duration = qc.nmpc_quick_duration_s if ctx.quick else qc.path_duration_s
-        self.log = fly_nmpc(quad, nm, Tf=self.duration,
-                            reference=partial(mpc_reference, Tf=qc.path_duration_s))
-        self.metrics = self.log.metrics(quad, float("inf"))
         # the seed keeps only the rotor limits for its NMPC and drops the angle limits on purpose
-        flight_checks(self, self.log, qc.state_names, qc.state_units, qc.input_names,
-                      self.u_limits, None, "nmpc")   # the design id of its campaign too
+        fly_path(self, ctx, nm, None, "nmpc")   # "nmpc": the design id of its campaign too
 
     def data(self) -> dict:
         return {"duration_s": self.duration, "metrics": self.metrics,

@@ -3,13 +3,12 @@ by the same checks beside it (terminal certificate, path constraints, campaigns)
 
 from __future__ import annotations
 
-from functools import partial
-
 from .. import figures
 from .base import Context, Explanation, Section, register
 from .campaigns import CAMPAIGN_EXPLANATIONS, campaign_table
 from .layout import num
-from .quad_nonlinear_tracking import FLIGHT_EXPLANATIONS, flight_checks
+from .quad_nmpc import fly_path
+from .quad_nonlinear_tracking import FLIGHT_EXPLANATIONS
 
 TERMINAL_EXPLANATIONS = {
     "terminal.input_admissible": Explanation(
@@ -65,8 +64,7 @@ class NMPCTerminal(Section):
             rk4_model,
             terminal_design,
         )
-        from controllers.quadcopter import Quadcopter, mpc_reference
-        from controllers.simulation import fly_nmpc
+        from controllers.quadcopter import Quadcopter
         from mpcverify.campaign import run_campaign
         from mpcverify.nonlinear_terminal import check_nonlinear_terminal
 
@@ -99,13 +97,7 @@ class NMPCTerminal(Section):
         compiled = not ctx.quick
         nm = NonlinearMPC(quad, N=N, Q=Q, R=R, h=h, terminal=ing, state_constraints=sc,
                           compiled=compiled)
-        self.solver_label = nm.solver_label
-        self.duration = qc.nmpc_quick_duration_s if ctx.quick else qc.path_duration_s
-        self.log = fly_nmpc(quad, nm, Tf=self.duration,
-                            reference=partial(mpc_reference, Tf=qc.path_duration_s))
-        self.metrics = self.log.metrics(quad, float("inf"))
-        flight_checks(self, self.log, qc.state_names, qc.state_units, qc.input_names,
-                      self.u_limits, tilt, "nmpc_terminal")
+        fly_path(self, ctx, nm, tilt, "nmpc_terminal")
         seed = ctx.results.get("nmpc")   # the seed NMPC's flight, judged by the same checks
         self.seed_entries = {} if seed is None else {e.assumption: e for e in seed.entries}
         self.workers = ctx.workers
