@@ -7,7 +7,7 @@ Run: python bench/bench_oinf.py
 from __future__ import annotations
 
 import numpy as np
-from common import median_time, table
+from common import median_time, oinf_pypoman, table
 
 from controllers import Quadcopter
 from mpcverify import LinearSystem, lqr, lqr_terminal_set, max_positive_invariant
@@ -36,26 +36,6 @@ def peer_polytope(Acl, H, h, max_iter=200):
             return P
         P = new
     return P
-
-
-def peer_pypoman(Acl, H, h, max_iter=200):
-    """Gilbert-Tan with pypoman's LP (cvxopt): one LP per new row, as in ours."""
-    from pypoman.lp import solve_lp
-
-    R, r = H.copy(), h.copy()
-    Ak = np.eye(Acl.shape[0])
-    for _ in range(max_iter):
-        Ak = Ak @ Acl
-        added = False
-        for a, beta in zip(H @ Ak, h):
-            capR, capr = np.vstack([R, a]), np.r_[r, beta + 1.0]
-            x = solve_lp(-a, capR, capr)
-            if a @ x > beta + 1e-8:
-                R, r = np.vstack([R, a]), np.r_[r, beta]
-                added = True
-        if not added:
-            return R, r
-    return R, r
 
 
 def peer_pypoman_dd(Acl, H, h, max_iter=200):
@@ -112,11 +92,13 @@ def main():
         row = [label, res.set.n_constraints, res.iterations, res.details["lp_count"],
                f"{whole * 1e3:.2f}", f"{ours * 1e3:.2f}"]
         try:
-            t = median_time(lambda: peer_pypoman(Acl, H, h), repeats=3)
-            Rp, rp = peer_pypoman(Acl, H, h)
+            t = median_time(lambda: oinf_pypoman(Acl, H, h), repeats=3)
+            Rp, rp = oinf_pypoman(Acl, H, h)
             row += [f"{t * 1e3:.1f}", f"{t / ours:.1f}x", "yes" if Polytope(Rp, rp) == res.set else "NO"]
         except ImportError:
             row += ["-", "-", "-"]
+        except RuntimeError as err:   # the peer's loop did not determine the set
+            row += [str(err), "-", "-"]
         try:
             Rd, rd = peer_pypoman_dd(Acl, H, h)
             t = median_time(lambda: peer_pypoman_dd(Acl, H, h), repeats=3)

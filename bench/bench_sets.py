@@ -40,7 +40,7 @@ import time
 import warnings
 
 import numpy as np
-from common import run_capped, table
+from common import oinf_pypoman, run_capped, table
 
 from controllers import Quadcopter
 from mpcverify import LinearSystem, controllable_set, lqr, lqr_terminal_set, max_positive_invariant
@@ -260,25 +260,6 @@ def spring_mass(n: int, Ts: float = 0.1):
     X = Polytope.from_box(-4 * np.ones(n), 4 * np.ones(n))
     U = Polytope.from_box(-0.5 * np.ones(k), 0.5 * np.ones(k))
     return LinearSystem(A, B, X, U)
-
-
-def oinf_pypoman(Acl, H, h, max_iter=500):
-    """Gilbert-Tan on pypoman's LP (cvxopt): one LP per new row, as in ours."""
-    from pypoman.lp import solve_lp
-
-    R, r = H.copy(), h.copy()
-    Ak = np.eye(Acl.shape[0])
-    for _ in range(max_iter):
-        Ak = Ak @ Acl
-        added = False
-        for a, beta in zip(H @ Ak, h):
-            x = solve_lp(-a, np.vstack([R, a]), np.r_[r, beta + 1.0])
-            if a @ x > beta + 1e-8:
-                R, r = np.vstack([R, a]), np.r_[r, beta]
-                added = True
-        if not added:
-            return R, r
-    raise RuntimeError("no finite determination")
 
 
 def oinf_python_polytope(Acl, H, h, max_iter=500):

@@ -71,3 +71,25 @@ def run_capped(fn, args=(), cap: float = 60.0, memory_gb: float = 3.0):
         status, value, cpu, wall = "timeout", None, None, time.perf_counter() - t0
     proc.join()
     return status, value, cpu, wall
+
+
+def oinf_pypoman(Acl, H, h, max_iter=500):
+    """Gilbert-Tan on pypoman's LP (cvxopt), the peer loop of ``bench_oinf.py`` and
+    ``bench_sets.py``: one LP per new row, as in ours; raises when ``max_iter`` steps do not
+    determine the set (never returns an unfinished one)."""
+    import numpy as np
+    from pypoman.lp import solve_lp
+
+    R, r = H.copy(), h.copy()
+    Ak = np.eye(Acl.shape[0])
+    for _ in range(max_iter):
+        Ak = Ak @ Acl
+        added = False
+        for a, beta in zip(H @ Ak, h):
+            x = solve_lp(-a, np.vstack([R, a]), np.r_[r, beta + 1.0])
+            if a @ x > beta + 1e-8:
+                R, r = np.vstack([R, a]), np.r_[r, beta]
+                added = True
+        if not added:
+            return R, r
+    raise RuntimeError("no finite determination")
