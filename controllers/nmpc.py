@@ -407,14 +407,18 @@ class NonlinearMPC:
     def _verify(self, x, Uv, xs) -> dict:
         """Re-verify a returned solution on the model: inputs in bounds, the predicted states
         re-simulated from ``x`` with the returned inputs, state rows and terminal condition
-        on that simulation (tolerance ``1e-6`` relative to each bound's scale). Returns the
-        findings and the re-simulated states ``x_0..x_N``."""
+        on that simulation. Each is judged on its own scale by the tolerance policy's
+        ``closed_loop`` fraction (:meth:`polyset.tolerance.Tolerance.judge`): the rotor range
+        ``u_max − u_min``, each state row's bound ``|h_j|``, the terminal level ``α``. Returns
+        the findings and the re-simulated states ``x_0..x_N``."""
+        from polyset.tolerance import resolve
+
         p = self.quad.p
-        tol = 1e-6
+        tol = resolve(None)
         v = []
         lo = float(np.min(Uv - p.u_min))
         hi = float(np.min(p.u_max - Uv))
-        if min(lo, hi) < -tol * max(1.0, abs(p.u_max)):
+        if -min(lo, hi) > tol.judge(p.u_max - p.u_min, closed_loop=True):
             v.append(f"input bound violated by {-min(lo, hi):.3g}")
         X = self._simulate(x, np.clip(Uv, p.u_min, p.u_max))
         if not np.all(np.isfinite(X)):
@@ -426,13 +430,13 @@ class NonlinearMPC:
             slack = S.h[None, :] - X[1:] @ S.H.T
             m = float(slack.min())
             out["state_slack"] = m
-            if m < -tol * max(1.0, float(np.max(np.abs(S.h)))):
+            if np.any(-slack > tol.judge(np.abs(S.h), closed_loop=True)[None, :]):
                 v.append(f"state constraint violated by {-m:.3g}")
         if self.terminal is not None:
             dN = X[-1] - xs
             vN = float(dN @ self.terminal.P @ dN)
             out["terminal_value"] = vN
-            if vN > self.terminal.alpha * (1 + tol):
+            if vN - self.terminal.alpha > tol.judge(self.terminal.alpha, closed_loop=True):
                 v.append(f"terminal constraint violated: V_f(x_N) = {vN:.6g} > alpha")
         return out, X
 
